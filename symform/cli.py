@@ -1,0 +1,125 @@
+"""The ``symform`` command: a thin layer over the public API.
+
+    symform report [--scenario paper|FILE.toml] [--out DIR]
+    symform simulate --config FILE.toml [--protocol NAME ...] [--omega-dot MODE] [--out DIR] [--csv]
+    symform scenario show paper|FILE.toml
+    symform scenario list
+
+Errors in the user's input print one clear message and exit with status 2; nothing already
+written is removed.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from .errors import SymformError
+
+__all__ = ["main"]
+
+
+def _say(msg: str) -> None:
+    print(msg, flush=True)
+
+
+def _cmd_report(args) -> int:
+    from . import scenario as scn
+    from .report import paper as report
+
+    sc = scn.load(args.scenario)
+    out = Path(args.out) if args.out else Path("reports") / sc.name
+    report.build(sc, out, progress=_say, realisable=not args.no_realisable,
+                 step_check_runs=not args.no_step_check)
+    return 0
+
+
+def _cmd_simulate(args) -> int:
+    from . import scenario as scn
+    from .study import run_protocols
+
+    sc = scn.load(args.config)
+    names = args.protocol or [c.name for c in sc.protocols]
+    for name in names:
+        sc.protocol(name)  # validates the name before anything runs
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    _say(f"simulating scenario {sc.name!r}: {', '.join(names)} ({sc.sim.steps} steps each)")
+    runs = run_protocols(sc, omega_dot=args.omega_dot, protocols=names, progress=_say)
+    summary = {}
+    for name, run in runs.items():
+        stem = out / f"{sc.name}_{name}_{run.omega_dot}"
+        npz, js = run.result.save(stem)
+        files = [str(npz), str(js)]
+        if args.csv:
+            files.append(str(run.result.to_csv(stem.with_suffix(".csv"))))
+        mpath = stem.with_name(stem.name + "_metrics.json")
+        tmp = mpath.with_name(mpath.name + ".tmp")
+        tmp.write_text(json.dumps(run.metrics.to_dict(), indent=1) + "\n")
+        tmp.replace(mpath)
+        files.append(str(mpath))
+        summary[name] = files
+        _say(f"  wrote {', '.join(files)}")
+    return 0
+
+
+def _cmd_scenario(args) -> int:
+    from . import scenario as scn
+
+    if args.action == "list":
+        for name, make in scn.BUILTIN.items():
+            _say(f"{name}: {make().description}")
+        return 0
+    if not args.name:
+        raise SymformError("scenario show: expected a built-in name (" + ", ".join(scn.BUILTIN)
+                           + ") or a TOML file, received nothing")
+    sys.stdout.write(scn.load(args.name).to_toml())
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="symform", description="Distributed attitude control of quadrotor "
+                                "formations: simulate, verify and report, built symbolically once.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("report", help="run the paper comparison and write reports/<scenario>/")
+    r.add_argument("--scenario", default="paper", help="built-in name or TOML file (default: paper)")
+    r.add_argument("--out", help="output directory (default: reports/<scenario name>)")
+    r.add_argument("--no-realisable", action="store_true", help="skip the 'estimated' Omega_id' runs")
+    r.add_argument("--no-step-check", action="store_true", help="skip the dt/2 runs")
+    r.set_defaults(func=_cmd_report)
+
+    s = sub.add_parser("simulate", help="simulate a scenario and save the traces")
+    s.add_argument("--config", required=True, help="scenario TOML file (or a built-in name)")
+    s.add_argument("--protocol", action="append", help="protocol to run (repeatable; default: all)")
+    s.add_argument("--omega-dot", choices=["exact", "estimated", "none"], help="override the Omega_id' mode")
+    s.add_argument("--out", default="out", help="output directory (default: out)")
+    s.add_argument("--csv", action="store_true", help="also write CSV")
+    s.set_defaults(func=_cmd_simulate)
+
+    c = sub.add_parser("scenario", help="show or list scenarios")
+    c.add_argument("action", choices=["show", "list"])
+    c.add_argument("name", nargs="?", help="built-in name or TOML file")
+    c.set_defaults(func=_cmd_scenario)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    t0 = time.perf_counter()
+    try:
+        return int(args.func(args) or 0)
+    except SymformError as exc:
+        print(f"symform {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"symform {args.command}: interrupted after {time.perf_counter() - t0:.0f} s; "
+              "files written before the interruption are complete and kept", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

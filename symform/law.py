@@ -1,0 +1,396 @@
+"""The paper's distributed law for one follower: each equation once, as CasADi SX.
+
+Equations (paper's names; ``c = sum_j a_ij + b_i0``; ``s_theta = sum_j a_ij Theta_j``,
+``s_omega = sum_j a_ij Omega_j``, ``s_domega = sum_j a_ij Omega_j_dot``):
+
+* auxiliary anti-saturation system (paper: "auxiliary anti-saturation system")
+  ``xi_theta' = -P_theta xi_theta + c xi_omega``,
+  ``xi_omega' = -P_omega xi_omega - c xi_theta + G dU``, ``dU = sat(U) - U``;
+* transformed errors ``E~_theta = sum_j a_ij (Theta_i - Theta_j) + b (Theta_i - Theta_0) - xi_theta``,
+  ``E~_omega = Omega_i - Omega_id - xi_omega``;
+* virtual control ``Omega_id = (-K_theta E~_theta + s_omega + b Theta_0' - P_theta xi_theta) / c``
+  and its time derivative by automatic differentiation along the flow (:func:`_along_flow`);
+* ``Z_omega' = F + G U + D^ - Omega_id' + P_omega xi_omega + c xi_theta``, ``mu_0 = Z_omega - E~_omega``,
+  the differentiator, ``mu_1 = mu_0 + lambda_0`` and the observer (:mod:`symform.observer`);
+* the actual law ``U = -G^{-1} [K_omega E~_omega + F + D^ - Omega_id' + P_omega xi_omega + c (E~_theta - xi_theta)]``.
+
+SIDO, IDO and COM are three :class:`LawConfig` values of the one :class:`DroneLaw`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import casadi as ca
+import numpy as np
+
+from . import model, observer
+from .errors import ParameterError, ProblemList
+from .layout import AXES, Block
+from .observer import DifferentiatorConfig
+
+__all__ = ["Gains", "PAPER_GAINS", "LawConfig", "PROTOCOLS", "OMEGA_DOT_MODES", "DroneLaw",
+           "aux_dynamics", "neighbour_error", "virtual_control", "rate_error", "control_law",
+           "z_omega_dynamics"]
+
+#: How the neighbours' accelerations Omega_j' inside Omega_id' are obtained.
+OMEGA_DOT_MODES = {
+    "exact": "true Omega_j' = F_j + G_j sat(U_j) + D_j, as the paper's analysis assumes "
+             "(not locally available: it contains the neighbours' unknown disturbances)",
+    "estimated": "what a neighbour can transmit: F_j + G_j sat(U_j) + D^_j (its own estimate; "
+                 "D^_j = 0 without an observer)",
+    "none": "neighbour accelerations neglected (Omega_j' := 0)",
+}
+IDO_INPUTS = ("commanded", "applied")
+OBSERVER_INITS = ("consistent", "zero")
+
+
+def _gain3(name, value, p: ProblemList) -> tuple:
+    try:
+        v = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        p.add(name, "a positive number or 3 positive numbers (diagonal)", value)
+        return (np.nan,) * 3
+    if v.ndim == 0:
+        v = np.full(3, float(v))
+    if v.shape != (3,):
+        p.add(name, "a positive number or 3 positive numbers (diagonal)", value)
+        return (np.nan,) * 3
+    if not (np.all(np.isfinite(v)) and np.all(v > 0)):
+        p.add(name, "positive finite diagonal entries", v.tolist())
+    return tuple(float(x) for x in v)
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Diagonal design gains of one follower (each a 3-tuple: roll, pitch, yaw).
+
+    ``k_theta, k_omega`` (1/s): backstepping gains K_Theta, K_Omega; ``p_theta, p_omega``
+    (1/s): auxiliary-system gains P_Theta, P_Omega; ``h1, h2``: observer gains.
+    """
+
+    k_theta: tuple = (500.0,) * 3
+    k_omega: tuple = (500.0,) * 3
+    p_theta: tuple = (3.0,) * 3
+    p_omega: tuple = (1.0,) * 3
+    h1: tuple = (0.01,) * 3
+    h2: tuple = (0.001,) * 3
+
+    NAMES = ("k_theta", "k_omega", "p_theta", "p_omega", "h1", "h2")
+
+    def __post_init__(self):
+        p = ProblemList("gains")
+        for name in self.NAMES:
+            object.__setattr__(self, name, _gain3(name, getattr(self, name), p))
+        p.raise_if_any(ParameterError)
+
+    def to_dict(self) -> dict:
+        out = {}
+        for name in self.NAMES:
+            v = getattr(self, name)
+            out[name] = v[0] if len(set(v)) == 1 else list(v)
+        return out
+
+
+#: The paper's "Control parameters are tuned as follows".
+PAPER_GAINS = Gains()
+
+
+@dataclass(frozen=True)
+class LawConfig:
+    """Which parts of the one law are active, and how the paper's open points are read.
+
+    Parameters
+    ----------
+    name : str
+        Protocol name for reports.
+    observer : bool
+        Disturbance observer on (D^ a state) or off (D^ = 0, no Z, differentiator).
+    antisat : bool
+        Auxiliary anti-saturation system on, or off (xi_theta = xi_omega = 0).
+    omega_dot : str
+        One of :data:`OMEGA_DOT_MODES`.
+    ido_observer_input : str
+        With the observer on and the auxiliary system off (IDO), the torque in
+        ``Z_omega' = F + G U + ...``: ``"commanded"`` U (the paper's equation as printed) or
+        ``"applied"`` sat(U). With the auxiliary system on, the paper's commanded U is used.
+    observer_init : str
+        ``"consistent"``: ``Z_omega(0) = E~_omega(0)`` so ``mu_0(0) = 0`` and the differentiator
+        starts on its input (``z_0(0) = mu_0(0)``); ``"zero"``: every observer state starts at 0.
+        ``D^(0) = 0`` and the integral state starts at 0 in both.
+    """
+
+    name: str = "SIDO"
+    observer: bool = True
+    antisat: bool = True
+    omega_dot: str = "exact"
+    ido_observer_input: str = "commanded"
+    observer_init: str = "consistent"
+
+    def __post_init__(self):
+        p = ProblemList("law options")
+        if self.omega_dot not in OMEGA_DOT_MODES:
+            p.add("omega_dot", "one of " + ", ".join(map(repr, OMEGA_DOT_MODES)), self.omega_dot)
+        if self.ido_observer_input not in IDO_INPUTS:
+            p.add("ido_observer_input", "one of " + ", ".join(map(repr, IDO_INPUTS)), self.ido_observer_input)
+        if self.observer_init not in OBSERVER_INITS:
+            p.add("observer_init", "one of " + ", ".join(map(repr, OBSERVER_INITS)), self.observer_init)
+        for name in ("observer", "antisat"):
+            if not isinstance(getattr(self, name), bool):
+                p.add(name, "true or false", getattr(self, name))
+        p.raise_if_any(ParameterError)
+
+    def with_(self, **changes) -> "LawConfig":
+        return replace(self, **changes)
+
+    @property
+    def observer_uses_applied_torque(self) -> bool:
+        return self.observer and not self.antisat and self.ido_observer_input == "applied"
+
+    def describe(self) -> str:
+        parts = ["observer " + ("on" if self.observer else "off"),
+                 "anti-saturation " + ("on" if self.antisat else "off"),
+                 f"Omega_id' mode {self.omega_dot}"]
+        if self.observer and not self.antisat:
+            parts.append(f"observer driven by the {self.ido_observer_input} torque")
+        return ", ".join(parts)
+
+
+#: The paper's three protocols, as configurations of one law.
+PROTOCOLS = {
+    "SIDO": LawConfig("SIDO", observer=True, antisat=True),
+    "IDO": LawConfig("IDO", observer=True, antisat=False),
+    "COM": LawConfig("COM", observer=False, antisat=False),
+}
+
+
+# ---------------------------------------------------------------------- the equations
+def aux_dynamics(xi_theta, xi_omega, p_theta, p_omega, c, g, delta_u):
+    """Auxiliary anti-saturation system; returns ``(xi_theta', xi_omega')``."""
+    xi_theta_dot = -p_theta * xi_theta + c * xi_omega              # paper: xi_Theta dot
+    xi_omega_dot = -p_omega * xi_omega - c * xi_theta + g * delta_u  # paper: xi_Omega dot
+    return xi_theta_dot, xi_omega_dot
+
+
+def neighbour_error(theta, s_theta, deg, b, theta0, xi_theta):
+    """``E~_theta = sum_j a_ij (Theta_i - Theta_j) + b (Theta_i - Theta_0) - xi_theta``.
+
+    ``sum_j a_ij (Theta_i - Theta_j) = deg Theta_i - s_theta`` with ``deg = sum_j a_ij``.
+    """
+    return deg * theta - s_theta + b * (theta - theta0) - xi_theta   # paper: E~_Theta i
+
+
+def virtual_control(e_theta, s_omega, b, dtheta0, xi_theta, k_theta, p_theta, c):
+    """``Omega_id = (-K_theta E~_theta + s_omega + b Theta_0' - P_theta xi_theta) / c``."""
+    return (-k_theta * e_theta + s_omega + b * dtheta0 - p_theta * xi_theta) / c   # paper: Omega_id
+
+
+def rate_error(omega, omega_id, xi_omega):
+    """``E~_omega = Omega_i - Omega_id - xi_omega``."""
+    return omega - omega_id - xi_omega   # paper: E~_Omega i
+
+
+def control_law(e_theta, e_omega, f, g, d_hat, omega_id_dot, xi_theta, xi_omega, k_omega, p_omega, c):
+    """``U = -G^{-1}[K_omega E~_omega + F + D^ - Omega_id' + P_omega xi_omega + c (E~_theta - xi_theta)]``."""
+    return -(k_omega * e_omega + f + d_hat - omega_id_dot + p_omega * xi_omega
+             + c * (e_theta - xi_theta)) / g   # paper: U_i (G diagonal, G^{-1} = 1/g)
+
+
+def z_omega_dynamics(f, g, u, d_hat, omega_id_dot, xi_theta, xi_omega, p_omega, c):
+    """``Z_omega' = F + G U + D^ - Omega_id' + P_omega xi_omega + c xi_theta``."""
+    return f + g * u + d_hat - omega_id_dot + p_omega * xi_omega + c * xi_theta   # paper: Z_Omega dot
+
+
+# ---------------------------------------------------------------------- one drone, assembled
+def _param_block(order: int) -> Block:
+    fields = [("inertia", 3, "J_x, J_y, J_z", "N m s^2/rad"),
+              ("u_lower", 3, "lower torque bounds", "N m"),
+              ("u_upper", 3, "upper torque bounds", "N m")]
+    fields += [(name, 3, f"diagonal of {name}", "") for name in Gains.NAMES]
+    fields += [(f"rho{k}", 3, f"differentiator rho_{k}", "") for k in range(order + 1)]
+    fields += [("deg", 1, "sum_j a_ij", ""), ("b", 1, "b_i0", "")]
+    return Block(fields)
+
+
+def _state_block(cfg: LawConfig, order: int) -> Block:
+    fields = [("theta", 3, "attitude Theta_i", "rad"), ("omega", 3, "rates Omega_i", "rad/s")]
+    if cfg.antisat:
+        fields += [("xi_theta", 3, "auxiliary state xi_Theta", "rad"),
+                   ("xi_omega", 3, "auxiliary state xi_Omega", "rad/s")]
+    if cfg.observer:
+        fields += [("z_omega", 3, "observer state Z_Omega", "rad/s"),
+                   ("d_hat", 3, "disturbance estimate D^", "rad/s^2"),
+                   ("eta", 3, "integral of sgn(mu_1)", "s")]
+        fields += [(f"sigma{k}", 3, f"differentiator state z_{k} (paper: sigma)", "") for k in range(order + 1)]
+    return Block(fields)
+
+
+SIGNALS = Block([
+    ("u_cmd", 3, "commanded torque U_i", "N m"),
+    ("u_sat", 3, "applied torque sat(U_i)", "N m"),
+    ("d", 3, "true disturbance D_i", "rad/s^2"),
+    ("d_hat", 3, "disturbance estimate D^_i (0 without observer)", "rad/s^2"),
+    ("e_theta", 3, "transformed error E~_Theta", "rad"),
+    ("e_omega", 3, "transformed error E~_Omega", "rad/s"),
+    ("omega_id", 3, "virtual control Omega_id", "rad/s"),
+    ("omega_id_dot", 3, "Omega_id'", "rad/s^2"),
+    ("xi_theta", 3, "auxiliary state xi_Theta (0 without)", "rad"),
+    ("xi_omega", 3, "auxiliary state xi_Omega (0 without)", "rad/s"),
+    ("mu0", 3, "mu_0 = Z_Omega - E~_Omega (0 without observer)", "rad/s"),
+    ("lambda0", 3, "differentiator output lambda_0 (0 without observer)", "rad/s^2"),
+])
+
+
+class DroneLaw:
+    """The law and closed-loop right-hand side of one follower, symbolic in everything.
+
+    Built once per (:class:`LawConfig`, :class:`~symform.observer.DifferentiatorConfig`).
+    Parameters (inertia, bounds, gains, graph weights) are symbols too, so the same
+    expressions serve the simulator (parameters substituted by numbers) and the
+    verification (generic parameters).
+
+    Attributes
+    ----------
+    state, params : Block
+        One drone's state and parameter layouts.
+    signals : Block
+        Output signals of :attr:`kernel` besides ``xdot``.
+    sym : dict[str, casadi.SX]
+        Every input symbol by name: the state fields, ``s_theta, s_omega, s_domega``,
+        ``theta0, dtheta0, ddtheta0``, ``d`` (true disturbance) and the parameter fields.
+    expr : dict[str, casadi.SX]
+        Every intermediate expression by name (``e_theta``, ``omega_id``, ``omega_id_dot``,
+        ``u_cmd``, ``xdot``, ...).
+    kernel : casadi.Function
+        ``(x, nbr, leader, p, dist) -> (xdot, <signals>)``; ``nbr = [s_theta; s_omega; s_domega]``,
+        ``leader = [theta0; dtheta0; ddtheta0]``.
+    u_affine : casadi.Function
+        ``(x, nbr, leader, p) -> (q, g)`` with ``u_cmd = q + g * s_domega`` exactly
+        (``u_cmd`` is affine in the neighbours' accelerations; checked at build).
+    """
+
+    NBR = Block([("s_theta", 3), ("s_omega", 3), ("s_domega", 3)])
+    LEADER = Block([("theta0", 3), ("dtheta0", 3), ("ddtheta0", 3)])
+
+    def __init__(self, cfg: LawConfig, diff: DifferentiatorConfig = observer.PAPER_DIFFERENTIATOR):
+        self.cfg = cfg
+        self.diff = diff
+        n = diff.order
+        self.state = _state_block(cfg, n)
+        self.params = _param_block(n)
+        self.signals = SIGNALS
+
+        x = ca.SX.sym("x", self.state.size)
+        nbr = ca.SX.sym("nbr", self.NBR.size)
+        lead = ca.SX.sym("leader", self.LEADER.size)
+        p = ca.SX.sym("p", self.params.size)
+        d = ca.SX.sym("d", 3)
+        sym = {}
+        sym.update(self.state.split(x))
+        sym.update(self.NBR.split(nbr))
+        sym.update(self.LEADER.split(lead))
+        sym.update(self.params.split(p))
+        sym["d"] = d
+        self.sym = sym
+        self._flat = {"x": x, "nbr": nbr, "leader": lead, "p": p, "dist": d}
+        self.expr = self._build(sym)
+
+        e = self.expr
+        outs = [e["xdot"]] + [e[f.name] for f in self.signals]
+        self.kernel = ca.Function("drone_kernel", [x, nbr, lead, p, d], outs,
+                                  ["x", "nbr", "leader", "p", "dist"], ["xdot"] + list(self.signals.names))
+        u = e["u_cmd"]
+        s_domega = sym["s_domega"]
+        q = ca.substitute(u, s_domega, ca.SX.zeros(3))
+        jac = ca.jacobian(u, s_domega)
+        g = ca.diag(jac)
+        if ca.depends_on(g, s_domega) or not (jac.sparsity().is_diag() or jac.nnz() == 0):
+            raise AssertionError("internal: U is expected to be affine and diagonal in s_domega")  # pragma: no cover
+        self.u_affine = ca.Function("u_affine", [x, nbr, lead, p], [q, g],
+                                    ["x", "nbr", "leader", "p"], ["q", "g"])
+
+    # ------------------------------------------------------------------
+    def _build(self, s: dict) -> dict:
+        cfg, n = self.cfg, self.diff.order
+        zero = ca.SX.zeros(3)
+        theta, omega = s["theta"], s["omega"]
+        J = s["inertia"]
+        c = s["deg"] + s["b"]                                   # paper: sum_j a_ij + b_i0
+        f = model.coriolis(omega, J)
+        g = model.input_gain(J)
+        xi_theta = s["xi_theta"] if cfg.antisat else zero
+        xi_omega = s["xi_omega"] if cfg.antisat else zero
+        d_hat = s["d_hat"] if cfg.observer else zero
+
+        # xi_theta' does not depend on U: it is needed inside Omega_id'.
+        xi_theta_dot, _ = aux_dynamics(xi_theta, xi_omega, s["p_theta"], s["p_omega"], c, g, zero)
+
+        e_theta = neighbour_error(theta, s["s_theta"], s["deg"], s["b"], s["theta0"], xi_theta)
+        omega_id = virtual_control(e_theta, s["s_omega"], s["b"], s["dtheta0"], xi_theta,
+                                   s["k_theta"], s["p_theta"], c)
+        omega_id_dot = _along_flow(omega_id, [
+            (theta, omega), (s["s_theta"], s["s_omega"]), (s["s_omega"], s["s_domega"]),
+            (s["theta0"], s["dtheta0"]), (s["dtheta0"], s["ddtheta0"]),
+        ] + ([(xi_theta, xi_theta_dot)] if cfg.antisat else []))
+        e_omega = rate_error(omega, omega_id, xi_omega)
+        u = control_law(e_theta, e_omega, f, g, d_hat, omega_id_dot, xi_theta, xi_omega,
+                        s["k_omega"], s["p_omega"], c)
+        u_sat = model.sat(u, s["u_lower"], s["u_upper"])
+        delta_u = u_sat - u                                      # paper: Delta U_i (Assumption 3)
+        accel = model.angular_acceleration(omega, u_sat, s["d"], J)
+
+        parts = {"theta": omega, "omega": accel}
+        out = dict(f=f, g=g, c=c, e_theta=e_theta, omega_id=omega_id, omega_id_dot=omega_id_dot,
+                   e_omega=e_omega, u_cmd=u, u_sat=u_sat, delta_u=delta_u, accel=accel,
+                   d=s["d"], d_hat=d_hat, xi_theta=xi_theta, xi_omega=xi_omega)
+        if cfg.antisat:
+            parts["xi_theta"], parts["xi_omega"] = aux_dynamics(
+                xi_theta, xi_omega, s["p_theta"], s["p_omega"], c, g, delta_u)
+        if cfg.observer:
+            u_obs = u_sat if cfg.observer_uses_applied_torque else u
+            z_dot = z_omega_dynamics(f, g, u_obs, d_hat, omega_id_dot, xi_theta, xi_omega, s["p_omega"], c)
+            mu0 = s["z_omega"] - e_omega                         # paper: mu_0i = Z_Omega i - E~_Omega i
+            sigma = [s[f"sigma{k}"] for k in range(n + 1)]
+            rho = [s[f"rho{k}"] for k in range(n + 1)]
+            sigma_dot, lambda0 = observer.differentiator(sigma, mu0, rho, self.diff)
+            mu1 = mu0 + lambda0                                  # paper: mu_1i = mu_0i + lambda_0i
+            d_hat_dot, eta_dot = observer.disturbance_observer(mu1, s["eta"], lambda0, s["h1"], s["h2"])
+            parts.update(z_omega=z_dot, d_hat=d_hat_dot, eta=eta_dot)
+            parts.update({f"sigma{k}": sigma_dot[k] for k in range(n + 1)})
+            out.update(mu0=mu0, mu1=mu1, lambda0=lambda0, z_omega_dot=z_dot, d_hat_dot=d_hat_dot)
+        else:
+            out.update(mu0=zero, mu1=zero, lambda0=zero)
+        out["xdot"] = ca.vertcat(*[parts[fld.name] for fld in self.state])
+        out["xdot_parts"] = parts
+        return out
+
+    # ------------------------------------------------------------------
+    def param_vector(self, drone: model.DroneParams, gains: Gains, deg: float, b: float) -> np.ndarray:
+        """Numeric parameter vector of one drone in :attr:`params` order."""
+        vals = {"inertia": drone.inertia, "u_lower": drone.u_lower, "u_upper": drone.u_upper,
+                "deg": deg, "b": b}
+        for name in Gains.NAMES:
+            vals[name] = getattr(gains, name)
+        rho = self.diff.rho_array
+        for k in range(self.diff.order + 1):
+            vals[f"rho{k}"] = rho[k]
+        out = np.zeros(self.params.size)
+        for fld in self.params:
+            out[self.params.slice(fld.name)] = vals[fld.name]
+        return out
+
+    def function(self, outputs: list[str], inputs: list[str] | None = None) -> ca.Function:
+        """A CasADi function of named expressions, inputs by name (default: the five flat inputs)."""
+        ins = inputs or ["x", "nbr", "leader", "p", "dist"]
+        return ca.Function("drone_" + "_".join(outputs), [self._flat[k] for k in ins],
+                           [self.expr[k] for k in outputs], ins, outputs)
+
+
+def _along_flow(expr, pairs):
+    """Time derivative of ``expr`` along ``d/dt var = rate`` for each ``(var, rate)``.
+
+    Automatic differentiation (a Jacobian-vector product), the single place where the paper's
+    ``Omega_id'`` is formed: no derivative is written by hand.
+    """
+    vars_ = ca.vertcat(*[v for v, _ in pairs])
+    rates = ca.vertcat(*[r for _, r in pairs])
+    return ca.jtimes(expr, vars_, rates)

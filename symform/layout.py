@@ -1,0 +1,234 @@
+"""Named layouts of flat vectors: every (drone, field) <-> slice arithmetic lives here.
+
+A :class:`Block` is an ordered list of named fields of fixed sizes (one drone's state, one
+drone's parameters, one drone's output signals). A :class:`FormationLayout` stacks N copies
+of a block, drone after drone (drone i's block is contiguous), optionally followed by
+formation-level fields (the leader, a loop residual). It gives slices, indices, labels such
+as ``theta[2].roll`` (drones numbered from 1), and reshapes flat arrays into
+``(..., N, size)`` views.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+
+__all__ = ["AXES", "Block", "FormationLayout"]
+
+#: Component names of every 3-vector of the paper (roll, pitch, yaw).
+AXES: tuple[str, str, str] = ("roll", "pitch", "yaw")
+
+
+def _component_names(size: int, components: Sequence[str] | None) -> tuple[str, ...]:
+    if components is not None:
+        return tuple(components)
+    if size == 3:
+        return AXES
+    if size == 1:
+        return ("",)
+    return tuple(str(k) for k in range(size))
+
+
+@dataclass(frozen=True)
+class Field:
+    """One named field of a block."""
+
+    name: str
+    size: int
+    components: tuple[str, ...]
+    doc: str = ""
+    unit: str = ""
+
+
+class Block:
+    """An ordered set of named fields forming one drone's vector.
+
+    Parameters
+    ----------
+    fields : iterable of tuples
+        ``(name, size)`` or ``(name, size, doc)`` or ``(name, size, doc, unit)`` or
+        ``(name, size, doc, unit, components)``.
+    """
+
+    def __init__(self, fields: Iterable[tuple]):
+        out: list[Field] = []
+        seen = set()
+        for spec in fields:
+            name, size = spec[0], int(spec[1])
+            doc = spec[2] if len(spec) > 2 else ""
+            unit = spec[3] if len(spec) > 3 else ""
+            comps = _component_names(size, spec[4] if len(spec) > 4 else None)
+            if name in seen:
+                raise ValueError(f"duplicate field {name!r} in block")
+            if size < 1 or len(comps) != size:
+                raise ValueError(f"field {name!r}: expected size >= 1 and {size} component names, "
+                                 f"received {len(comps)}")
+            seen.add(name)
+            out.append(Field(name, size, comps, doc, unit))
+        self.fields: tuple[Field, ...] = tuple(out)
+        self._offset = {}
+        k = 0
+        for f in self.fields:
+            self._offset[f.name] = k
+            k += f.size
+        self.size = k
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._offset
+
+    def __iter__(self):
+        return iter(self.fields)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(f.name for f in self.fields)
+
+    def field(self, name: str) -> Field:
+        self._check(name)
+        return next(f for f in self.fields if f.name == name)
+
+    def _check(self, name: str) -> None:
+        if name not in self._offset:
+            raise KeyError(f"unknown field {name!r}; expected one of {', '.join(self.names)}")
+
+    def slice(self, name: str) -> slice:
+        """Slice of field ``name`` inside one block."""
+        self._check(name)
+        o = self._offset[name]
+        return slice(o, o + self.field(name).size)
+
+    def split(self, vec) -> dict:
+        """Split a block-sized vector (numpy or CasADi column) into ``{name: part}``."""
+        return {f.name: vec[self.slice(f.name)] for f in self.fields}
+
+    def labels(self) -> list[str]:
+        out = []
+        for f in self.fields:
+            out += [f"{f.name}.{c}" if c else f.name for c in f.components]
+        return out
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Block) and self.fields == other.fields
+
+    def __repr__(self) -> str:
+        return "Block(" + ", ".join(f"{f.name}[{f.size}]" for f in self.fields) + ")"
+
+    def to_dict(self) -> list:
+        return [[f.name, f.size, f.doc, f.unit, list(f.components)] for f in self.fields]
+
+    @classmethod
+    def from_dict(cls, spec: list) -> "Block":
+        return cls([tuple(s[:4]) + (tuple(s[4]),) for s in spec])
+
+
+class FormationLayout:
+    """N drone blocks, drone after drone, then formation-level fields.
+
+    Parameters
+    ----------
+    block : Block
+        Layout of one drone.
+    n : int
+        Number of drones.
+    shared : Block, optional
+        Formation-level fields placed after the N blocks.
+    """
+
+    def __init__(self, block: Block, n: int, shared: Block | None = None):
+        self.block = block
+        self.n = int(n)
+        self.shared = shared if shared is not None else Block([])
+        self.size = self.block.size * self.n + self.shared.size
+
+    def _drone(self, drone: int) -> int:
+        if not (1 <= drone <= self.n):
+            raise IndexError(f"drone number must be between 1 and {self.n}, received {drone}")
+        return drone - 1
+
+    def slice(self, drone: int | None, name: str) -> slice:
+        """Slice of ``name`` for ``drone`` (1-based), or of a shared field when ``drone`` is None."""
+        if drone is None:
+            s = self.shared.slice(name)
+            base = self.block.size * self.n
+            return slice(base + s.start, base + s.stop)
+        i = self._drone(drone)
+        s = self.block.slice(name)
+        base = i * self.block.size
+        return slice(base + s.start, base + s.stop)
+
+    def index(self, drone: int | None, name: str, component: int | str = 0) -> int:
+        """Flat index of one component (by position or name such as ``'yaw'``)."""
+        f = self.shared.field(name) if drone is None else self.block.field(name)
+        if isinstance(component, str):
+            if component not in f.components:
+                raise KeyError(f"field {name!r} has components {f.components}, received {component!r}")
+            component = f.components.index(component)
+        if not 0 <= component < f.size:
+            raise IndexError(f"field {name!r} has {f.size} components, received index {component}")
+        return self.slice(drone, name).start + component
+
+    def indices(self, name: str) -> np.ndarray:
+        """Flat indices of a per-drone field for all drones, shape (N, size)."""
+        s = self.block.slice(name)
+        base = np.arange(self.n)[:, None] * self.block.size
+        return base + np.arange(s.start, s.stop)[None, :]
+
+    def get(self, data: np.ndarray, name: str) -> np.ndarray:
+        """Field ``name`` of every drone from a flat array ``(..., size)`` -> ``(..., N, field size)``.
+
+        Shared fields return ``(..., field size)``.
+        """
+        data = np.asarray(data)
+        if data.shape[-1] != self.size:
+            raise ValueError(f"expected arrays whose last axis has length {self.size}, received shape {data.shape}")
+        if name in self.block:
+            return data[..., self.indices(name)]
+        return data[..., self.slice(None, name)]
+
+    def labels(self) -> list[str]:
+        """One label per flat entry: ``theta[2].roll``, ``residual``…"""
+        out = []
+        for i in range(1, self.n + 1):
+            for f in self.block.fields:
+                out += [f"{f.name}[{i}].{c}" if c else f"{f.name}[{i}]" for c in f.components]
+        for f in self.shared.fields:
+            out += [f"{f.name}.{c}" if c else f.name for c in f.components]
+        return out
+
+    def label_index(self, label: str) -> int:
+        """Inverse of :meth:`labels`."""
+        try:
+            return self._label_map[label]
+        except AttributeError:
+            self._label_map = {lab: k for k, lab in enumerate(self.labels())}
+            return self.label_index(label)
+        except KeyError:
+            raise KeyError(f"unknown signal label {label!r}; labels look like "
+                           f"{self.labels()[0]!r}") from None
+
+    def pack(self, values: dict[str, np.ndarray], fill: float = 0.0) -> np.ndarray:
+        """Build a flat vector from ``{field: array (N, size)}`` (per-drone) or ``(size,)`` (shared)."""
+        out = np.full(self.size, fill, dtype=float)
+        for name, v in values.items():
+            v = np.asarray(v, dtype=float)
+            if name in self.block:
+                size = self.block.field(name).size
+                out[self.indices(name)] = np.broadcast_to(v, (self.n, size))
+            else:
+                out[self.slice(None, name)] = v
+        return out
+
+    def to_dict(self) -> dict:
+        return {"n": self.n, "block": self.block.to_dict(), "shared": self.shared.to_dict()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "FormationLayout":
+        return cls(Block.from_dict(d["block"]), d["n"], Block.from_dict(d["shared"]))
+
+    def __eq__(self, other) -> bool:
+        return (isinstance(other, FormationLayout) and self.block == other.block
+                and self.n == other.n and self.shared == other.shared)
+
+    def __repr__(self) -> str:
+        return f"FormationLayout(n={self.n}, block={self.block!r}, shared={self.shared!r})"

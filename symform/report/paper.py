@@ -1,0 +1,515 @@
+"""The main job: run the paper's comparison and write ``reports/<scenario>/``.
+
+Runs every protocol under the ``exact`` ``Omega_id'`` mode (as the paper's analysis), the same
+with half the step (the step-size check), and under the realisable ``estimated`` mode; writes
+``report.md``, ``metrics.json`` and the figures. Numbers are what the code measures; the
+paper's values stand beside them and every disagreement is stated.
+"""
+from __future__ import annotations
+
+import json
+import math
+import platform
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import casadi as ca
+import numpy as np
+
+from .. import __version__, paperdata
+from ..law import OMEGA_DOT_MODES
+from ..layout import AXES
+from ..metrics import AGG_BLOCK
+from ..scenario import Scenario
+from ..study import STEP_TOLERANCES, Run, run_protocols, step_check
+from . import figures
+
+__all__ = ["build", "ReportFiles"]
+
+
+@dataclass(frozen=True)
+class ReportFiles:
+    directory: Path
+    markdown: Path
+    metrics: Path
+    figures: tuple
+
+
+def fmt(x, digits: int = 3) -> str:
+    """Compact number: ``1.87e-05``, ``0.015``, ``0``, ``—`` for None."""
+    if x is None:
+        return "—"
+    x = float(x)
+    if x == 0:
+        return "0"
+    if not math.isfinite(x):
+        return str(x)
+    if 1e-3 <= abs(x) < 1e4:
+        return f"{x:.{digits}g}"
+    return f"{x:.{digits - 1}e}"
+
+
+def _ratio_words(measured: float, paper: float) -> str:
+    if paper == 0:
+        return "matches" if measured == 0 else "paper: 0"
+    r = measured / paper
+    if 0.5 <= r <= 2:
+        return f"within ×2 (×{r:.2g})"
+    return f"×{r:.2g} of paper" if r > 0 else "paper ≠ 0"
+
+
+def _write(path: Path, text: str) -> Path:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+    return path
+
+
+def _metrics_doc(runs: dict[str, Run]) -> dict:
+    return {name: {"omega_dot": r.omega_dot, "dt": r.dt, "window": list(r.metrics.window),
+                   "drones": {str(d.drone): d.to_dict() for d in r.metrics.drones},
+                   "wall_time_s": r.result.meta["wall_time_s"]}
+            for name, r in runs.items()}
+
+
+def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None] | None = print,
+          realisable: bool = True, step_check_runs: bool = True) -> ReportFiles:
+    """Run the study and write the report.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    out : path
+        Output directory (created).
+    progress : callable or None
+        Receives one line per stage.
+    realisable, step_check_runs : bool
+        Also run the ``estimated`` mode / the half-step check (both on by default).
+    """
+    say = progress or (lambda s: None)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    sim = scenario.sim
+    say(f"symform report: scenario {scenario.name!r}, {len(scenario.protocols)} protocols, "
+        f"{sim.steps} steps of {sim.dt:g} s each")
+    say("[1/3] Omega_id' mode 'exact' (as the paper's analysis)")
+    main = run_protocols(scenario, omega_dot="exact", progress=say)
+    fine = real = None
+    if step_check_runs:
+        say(f"[2/3] step-size check: dt/2 = {sim.dt / 2:g} s")
+        fine = run_protocols(scenario, omega_dot="exact", dt=sim.dt / 2, progress=say)
+    if realisable:
+        say("[3/3] Omega_id' mode 'estimated' (realisable)")
+        real = run_protocols(scenario, omega_dot="estimated", progress=say)
+    checks = step_check(main, fine) if fine else []
+
+    say("writing figures")
+    tables = [d for d in paperdata.TABLE_DRONES if d <= scenario.n] or [1]
+    figs = (
+        figures.attitude(main, out / "attitude.png"),
+        figures.tracking_error(main, tables, out / "tracking_error.png"),
+        figures.torques(main, 1, out / "torques_drone1.png"),
+        figures.torques(main, tables[0], out / f"torques_drone{tables[0]}.png"),
+        figures.disturbance(main, tables[0], out / "disturbance.png"),
+    )
+    doc = {
+        "scenario": scenario.name,
+        "dt": sim.dt, "horizon": sim.horizon, "window": list(next(iter(main.values())).metrics.window),
+        "omega_dot": "exact", "method": sim.method,
+        "units": {"tracking_error": "rad", "consistency_error": "rad", "saturation_violation_pct": "% of steps",
+                  "dtilde": "rad/s^2", "u_cmd_max": "N m", "time": "s"},
+        "protocols": _metrics_doc(main),
+    }
+    if real:
+        doc["realisable"] = {"omega_dot": "estimated", "protocols": _metrics_doc(real)}
+    if checks:
+        doc["step_check"] = {
+            "dt_coarse": sim.dt, "dt_fine": sim.dt / 2, "passed": all(c.ok for c in checks),
+            "tolerances": {k: {"kind": kind, "value": v} for k, (kind, v) in STEP_TOLERANCES.items()},
+            "tolerance_note": "kind 'steps': at most value x 100 dt / horizon percentage points",
+            "rows": [c.__dict__ | {"ok": c.ok} for c in checks],
+        }
+    metrics_path = _write(out / "metrics.json", json.dumps(doc, indent=1, sort_keys=False) + "\n")
+    md = _markdown(scenario, main, fine, real, checks, figs, time.perf_counter() - t_start)
+    md_path = _write(out / "report.md", md)
+    say(f"wrote {md_path} and {metrics_path} in {time.perf_counter() - t_start:.0f} s")
+    return ReportFiles(out, md_path, metrics_path, figs)
+
+
+# ---------------------------------------------------------------------- markdown
+def _markdown(sc: Scenario, main, fine, real, checks, figs, wall) -> str:
+    L: list[str] = []
+    add = L.append
+    names = list(main)
+    tables = [d for d in paperdata.TABLE_DRONES if d <= sc.n] or [1]
+    paper_cmp = sc.name == "paper"
+    r0 = next(iter(main.values()))
+    w0, w1 = r0.metrics.window
+
+    add(f"# symform report — scenario `{sc.name}`")
+    add("")
+    add(f"{sc.description}")
+    add("")
+    add(f"Generated by `symform report` (symform {__version__}, CasADi {ca.__version__}, "
+        f"Python {platform.python_version()}). Every number below is measured by symform from its own "
+        f"simulation; the paper's values (from `paper.txt`) are quoted beside ours and are never "
+        f"used in a computation. Wall time {wall:.0f} s.")
+    add("")
+
+    # ---------------------------------------------------------------- summary
+    add("## Summary")
+    add("")
+    for line in _summary(sc, main, fine, real, checks, tables, paper_cmp):
+        add(f"- {line}")
+    add("")
+
+    # ---------------------------------------------------------------- scenario
+    add("## Scenario")
+    add("")
+    d, g = sc.drones[0], sc.gains[0]
+    add("| item | value |")
+    add("|---|---|")
+    add(f"| followers | {sc.n} |")
+    add(f"| graph | {sc.topology.describe()} — σ_min((L+B)⊗I₃) = {sc.topology.sigma_min:.4g} |")
+    add(f"| inertia J (N·m·s²/rad) | {', '.join(fmt(v) for v in d.inertia)} |")
+    add(f"| torque bounds (N·m) | roll/pitch ±{fmt(d.u_upper[0])}, yaw ±{fmt(d.u_upper[2])} "
+        f"(lower {', '.join(fmt(v) for v in d.u_lower)}; upper {', '.join(fmt(v) for v in d.u_upper)}) |")
+    add(f"| leader Θ₀(t) (rad) | roll `{sc.leader.roll}`, pitch `{sc.leader.pitch}`, yaw `{sc.leader.yaw}` |")
+    add(f"| disturbance D_i (rad/s²) | roll `{sc.disturbance.roll}`, pitch `{sc.disturbance.pitch}`, "
+        f"yaw `{sc.disturbance.yaw}` |")
+    add(f"| gains | K_Θ = {g.k_theta[0]:g}, K_Ω = {g.k_omega[0]:g}, P_Θ = {g.p_theta[0]:g}, "
+        f"P_Ω = {g.p_omega[0]:g}, h₁ = {g.h1[0]:g}, h₂ = {g.h2[0]:g} (each diag(k, k, k)) |")
+    rho = sc.differentiator.rho_array[:, 0]
+    add(f"| differentiator | order {sc.differentiator.order}, ρ = ({', '.join(f'{v:g}' for v in rho)}) |")
+    add(f"| initial conditions | Θ_i(0) = {_init(sc.theta0)}, Ω_i(0) = {_init(sc.omega0)} |")
+    add(f"| integration | {sc.sim.method}, dt = {sc.sim.dt:g} s, horizon {sc.sim.horizon:g} s "
+        f"({sc.sim.steps} steps per run), stored every {sc.sim.sample_every} steps |")
+    add(f"| steady-state window | [{w0:g}, {w1:g}] s |")
+    add("")
+    for note in sc.notes:
+        add(f"> **Our choice.** {note}")
+        add("")
+
+    # ---------------------------------------------------------------- choices
+    add("## Interpretation choices")
+    add("")
+    add("The paper leaves these points open; each is a named option of symform (scenario TOML key in "
+        "brackets), and this run used:")
+    add("")
+    df = sc.differentiator
+    add(f"- **Differentiator form** [`differentiator.form = \"{df.form}\"`]: Levant's "
+        + ("recursive arbitrary-order robust exact differentiator (Levant 2003)" if df.form == "recursive"
+           else "non-recursive homogeneous differentiator (Levant 2005)")
+        + f" of order {df.order}, input μ₀.")
+    add(f"- **How ρ₀…ρ_n enter** [`differentiator.gain_index = \"{df.gain_index}\"`]: "
+        + ("Levant's numbering — ρ₀ multiplies the discontinuous last equation, ρ_n the first "
+           "(the paper's values increase with the index as Levant's λ₀ < λ₁ < λ₂ do). "
+           "In Levant's parametrisation ρ_k = λ_k L^{1/(k+1)}, so ρ = (0.001, 0.01, 0.1) correspond to "
+           "a Lipschitz constant L of about 4·10⁻⁵–9·10⁻⁴ for μ₀'s third derivative."
+           if df.gain_index == "levant" else "ρ₀ on the first equation, ρ_n on the last."))
+    add(f"- **Which output is λ₀** [`differentiator.output = \"{df.output}\"`]: "
+        + ("the state z₁ (the differentiator's estimate of μ̇₀)." if df.output == "z1"
+           else "v₀ = ż₀ (the first equation's right-hand side)."))
+    add(f"- **Ω̇_id** [`law.omega_dot`]: it contains the neighbours' accelerations Ω̇_j. The tables use "
+        f"`exact` — {OMEGA_DOT_MODES['exact']}. This is what the paper's analysis assumes but **it is not "
+        f"locally available**: a drone cannot know its neighbours' disturbances. Beside it we run "
+        f"`estimated` — {OMEGA_DOT_MODES['estimated']}. In both modes U_i depends on its neighbours' "
+        f"same-instant torques (an algebraic loop); symform solves it exactly "
+        f"({_loop_words(main)}).")
+    add(f"- **IDO's observer input** [`law.ido_observer_input = \"{sc.law.ido_observer_input}\"`]: without "
+        f"the auxiliary system the paper's Ż_Ω equation is used as printed, with the "
+        f"{sc.law.ido_observer_input} torque"
+        + (" U_i (so IDO's observer also absorbs G ΔU)." if sc.law.ido_observer_input == "commanded"
+           else " sat(U_i)."))
+    add(f"- **Observer initial conditions** [`law.observer_init = \"{sc.law.observer_init}\"`]: "
+        + ("Z_Ω(0) = Ẽ_Ω(0), so μ₀(0) = 0; the differentiator starts on its input (z₀(0) = μ₀(0), "
+           "higher states 0); D̂(0) = 0 and ∫sgn(μ₁) starts at 0."
+           if sc.law.observer_init == "consistent" else "all observer states start at 0."))
+    add("- **COM** is the same law with the observer and the auxiliary system switched off "
+        "(D̂ ≡ 0, ξ ≡ 0); **IDO** switches off the auxiliary system only.")
+    add("- **Which statistic the paper's tables report** is not stated: we give the max and the RMS of "
+        f"each error over the steady-state window [{w0:g}, {w1:g}] s, and the share of *all* "
+        "integration steps for saturation violations.")
+    add("")
+
+    # ---------------------------------------------------------------- the paper's tables
+    add("## The paper's tables, measured")
+    add("")
+    add("Each cell: **our value** (paper's value; our/paper ratio). Drones as in the paper's tables.")
+    add("")
+    add("### Table 1 — attitude tracking error |Θ_ik − Θ₀k| (rad), max over the window")
+    add("")
+    L += _table1(main, tables, "tracking_error_max", paper_cmp)
+    add("")
+    add("RMS over the same window:")
+    add("")
+    L += _table1(main, tables, "tracking_error_rms", paper_cmp)
+    add("")
+    add("### Table 2 — consistency error sqrt(Σ_j a_ij ‖Θ_i − Θ_j‖²) (rad)")
+    add("")
+    hdr = "| Control Protocol | " + " | ".join(f"Drone {i}: Consistency Error (max / RMS)" for i in tables) + " |"
+    add(hdr)
+    add("|---" * (len(tables) + 1) + "|")
+    for name in names:
+        cells = []
+        for i in tables:
+            m = main[name].metrics.drone(i)
+            ref = paperdata.CONSISTENCY_ERROR.get(name, {}).get(i) if paper_cmp else None
+            cell = f"**{fmt(m.consistency_error_max)}** / {fmt(m.consistency_error_rms)}"
+            if ref is not None:
+                cell += f" (paper {fmt(ref)}; {_ratio_words(m.consistency_error_max, ref)})"
+            cells.append(cell)
+        add(f"| {name} | " + " | ".join(cells) + " |")
+    add("")
+    add("### Table 3 — saturation violations (% of integration steps with any |U_ik| beyond its bound)")
+    add("")
+    add("| Control Protocol | " + " | ".join(f"Drone {i}: Saturation Violations (%)" for i in tables)
+        + " | last violation (s), " + ", ".join(f"drone {i}" for i in tables) + " |")
+    add("|---" * (len(tables) + 2) + "|")
+    for name in names:
+        cells = []
+        lasts = []
+        for i in tables:
+            m = main[name].metrics.drone(i)
+            ref = paperdata.SATURATION_VIOLATION_PCT.get(name, {}).get(i) if paper_cmp else None
+            cell = f"**{fmt(m.saturation_violation_pct)}**"
+            if ref is not None:
+                cell += f" (paper {ref:g})"
+            cells.append(cell)
+            lasts.append(fmt(m.last_violation_time))
+        add(f"| {name} | " + " | ".join(cells) + " | " + ", ".join(lasts) + " |")
+    add("")
+    add(f"Violations in the steady-state window: "
+        + "; ".join(f"{n}: " + ", ".join(f"drone {i} {fmt(main[n].metrics.drone(i).saturation_violation_pct_window)} %"
+                                         for i in tables) for n in names) + ".")
+    add("")
+
+    # ---------------------------------------------------------------- observer
+    add("### Disturbance observer")
+    add("")
+    if paper_cmp:
+        add(f"> Paper: “{paperdata.QUOTES['observer']}.”")
+        add("")
+    thr = r0.metrics.dtilde_threshold
+    add(f"Convergence time: after it, max_k |D̃_ik| = |D̂_ik − D_ik| stays below {fmt(thr)} rad/s² until the end "
+        f"(— : still above it at the end of the run). Largest |D̃_ik| over the window and, for comparison, the "
+        f"largest |D_ik| itself:")
+    add("")
+    add("| protocol | " + " | ".join(f"drone {i}: convergence time (s)" for i in tables)
+        + " | " + " | ".join(f"drone {i}: max |D̃| in window (roll, pitch, yaw)" for i in tables) + " |")
+    add("|---" * (2 * len(tables) + 1) + "|")
+    for name in names:
+        m = main[name].metrics
+        add(f"| {name} | " + " | ".join(fmt(m.drone(i).dtilde_convergence_time) for i in tables) + " | "
+            + " | ".join(", ".join(fmt(v) for v in m.drone(i).dtilde_max_window) for i in tables) + " |")
+    dmax = float(np.max(np.abs(r0.result.signal("d"))))
+    add("")
+    add(f"For reference max |D_ik| over the run is {fmt(dmax)} rad/s²: without an observer (COM) |D̃| = |D|.")
+    add("")
+
+    # ---------------------------------------------------------------- realisable
+    if real:
+        add("## Realisable Ω̇_id (`estimated`) beside the paper's `exact`")
+        add("")
+        add("`exact` uses the neighbours' true accelerations (not available on board); `estimated` uses "
+            "F_j + G_j sat(U_j) + D̂_j, which neighbour j can compute and transmit. Max over the window.")
+        add("")
+        add("| protocol | mode | " + " | ".join(f"drone {i}: tracking max (roll, pitch, yaw)" for i in tables)
+            + " | " + " | ".join(f"drone {i}: consistency max" for i in tables)
+            + " | " + " | ".join(f"drone {i}: violations %" for i in tables) + " |")
+        add("|---" * (3 * len(tables) + 2) + "|")
+        for name in names:
+            for mode, runs in (("exact", main), ("estimated", real)):
+                m = runs[name].metrics
+                add(f"| {name} | {mode} | "
+                    + " | ".join(", ".join(fmt(v) for v in m.drone(i).tracking_error_max) for i in tables) + " | "
+                    + " | ".join(fmt(m.drone(i).consistency_error_max) for i in tables) + " | "
+                    + " | ".join(fmt(m.drone(i).saturation_violation_pct) for i in tables) + " |")
+        add("")
+
+    # ---------------------------------------------------------------- step check
+    if checks:
+        ok = all(c.ok for c in checks)
+        add(f"## Step-size check: dt = {sc.sim.dt:g} s against dt/2 = {sc.sim.dt / 2:g} s — "
+            + ("**passed**" if ok else "**FAILED**"))
+        add("")
+        step_pp = 100.0 * sc.sim.dt / sc.sim.horizon
+        add("Tolerances, stated before the runs: relative change ≤ "
+            + ", ".join(f"{v * 100:g} % for {k}" for k, (kind, v) in STEP_TOLERANCES.items() if kind == "rel")
+            + "; absolute change ≤ "
+            + ", ".join(f"{v:g} steps' worth ({v:g} × 100 dt/T = {v * step_pp:.3g} percentage points) for {k} "
+                        f"(a violation episode's start and end are each resolved to one step)"
+                        for k, (kind, v) in STEP_TOLERANCES.items() if kind == "steps")
+            + ". Largest change over drones and axes for each metric:")
+        add("")
+        add("| protocol | metric | worst drone | dt | dt/2 | change | tolerance | ok |")
+        add("|---|---|---|---|---|---|---|---|")
+        for name in names:
+            for metric in STEP_TOLERANCES:
+                rows = [c for c in checks if c.protocol == name and c.metric == metric]
+                c = max(rows, key=lambda r: r.change / r.tolerance)
+                ch = f"{c.change * 100:.3g} %" if c.kind == "rel" else f"{c.change:.3g} pp"
+                tol = f"{c.tolerance * 100:g} %" if c.kind == "rel" else f"{c.tolerance:.3g} pp"
+                add(f"| {name} | {metric} | {c.drone} | {fmt(c.coarse, 4)} | {fmt(c.fine, 4)} | {ch} | {tol} | "
+                    + ("yes" if c.ok else "**no**") + " |")
+        add("")
+
+    # ---------------------------------------------------------------- all drones
+    add("## All drones (mode `exact`)")
+    add("")
+    add("| protocol | drone | tracking max (r, p, y) | tracking RMS (r, p, y) | consistency max / RMS | "
+        "violations % (whole run / window) | last violation (s) | max commanded |U| (r, p, y) N·m |")
+    add("|---|---|---|---|---|---|---|---|")
+    for name in names:
+        for m in main[name].metrics.drones:
+            add(f"| {name} | {m.drone} | {', '.join(fmt(v) for v in m.tracking_error_max)} | "
+                f"{', '.join(fmt(v) for v in m.tracking_error_rms)} | {fmt(m.consistency_error_max)} / "
+                f"{fmt(m.consistency_error_rms)} | {fmt(m.saturation_violation_pct)} / "
+                f"{fmt(m.saturation_violation_pct_window)} | {fmt(m.last_violation_time)} | "
+                f"{', '.join(fmt(v) for v in m.u_cmd_max)} |")
+    add("")
+
+    # ---------------------------------------------------------------- figures
+    add("## Figures")
+    add("")
+    captions = {
+        "attitude.png": "Attitude of each drone against the leader Θ₀ (mode `exact`).",
+        "tracking_error.png": f"Tracking error |Θ_ik − Θ₀k| on a log scale, drones {', '.join(map(str, tables))}; "
+                              "grey: the steady-state window.",
+        "torques_drone1.png": "Commanded U and applied sat(U) of drone 1 (pinned to the leader), roll and yaw, "
+                              "with the bounds; right: the first 0.1 s, where the violations happen.",
+        f"torques_drone{tables[0]}.png": f"The same for drone {tables[0]}.",
+        "disturbance.png": f"D̂ against D for drone {tables[0]}, protocols with an observer.",
+    }
+    for f in figs:
+        add(f"![{captions.get(f.name, f.name)}]({f.name})")
+        add("")
+        add(f"*{captions.get(f.name, f.name)}*")
+        add("")
+
+    # ---------------------------------------------------------------- definitions
+    add("## Metric definitions")
+    add("")
+    add("All metrics are accumulated at **every integration step** inside the simulation (not from "
+        f"the stored samples, which are kept every {sc.sim.sample_every} steps):")
+    add("")
+    add(f"- tracking error e_ik(t) = |Θ_ik(t) − Θ₀k(t)| (rad): max and RMS over the window [{w0:g}, {w1:g}] s;")
+    add("- consistency error s_i(t) = sqrt(Σ_j a_ij ‖Θ_i(t) − Θ_j(t)‖²) (rad): max and RMS over the window "
+        "(0 for a drone that receives from no follower, e.g. drone 1 here);")
+    add("- saturation violations: share of integration steps in which any commanded |U_ik| is outside its "
+        "bounds (strictly), and the start time of the last such step;")
+    add(f"- disturbance estimation error D̃ = D̂ − D (D̂ ≡ 0 without an observer); convergence time: end of the "
+        f"last stored interval in which max_k |D̃_ik| exceeded {fmt(thr)} rad/s².")
+    add("")
+    add("## Reproduce")
+    add("")
+    add("```")
+    add(f"symform scenario show {sc.name} > scenario.toml   # this scenario, as TOML")
+    add("symform report                                   # this report")
+    add("symform simulate --config scenario.toml --out out/   # traces as npz + JSON + CSV")
+    add("```")
+    add("")
+    return "\n".join(L)
+
+
+def _init(v) -> str:
+    v = np.asarray(v)
+    if np.all(v == v[0]):
+        return "(" + ", ".join(fmt(x) for x in v[0]) + ") for every drone"
+    return "; ".join(f"drone {i + 1}: (" + ", ".join(fmt(x) for x in row) + ")" for i, row in enumerate(v))
+
+
+def _loop_words(runs) -> str:
+    r = next(iter(runs.values()))
+    sweeps = r.result.meta.get("loop_sweeps", 0)
+    res = float(np.max(np.abs(r.result.signal("loop_residual"))))
+    return (f"{sweeps} Jacobi sweeps, exact on this acyclic graph; largest residual {fmt(res)} N·m"
+            if sweeps else "no loop in this configuration")
+
+
+def _table1(runs, tables, metric, paper_cmp) -> list[str]:
+    out = ["| Control Protocol | " + " | ".join(f"Drone {i}: {ax.capitalize()} Error" for i in tables for ax in AXES) + " |",
+           "|---" * (3 * len(tables) + 1) + "|"]
+    for name, run in runs.items():
+        cells = []
+        for i in tables:
+            m = getattr(run.metrics.drone(i), metric)
+            ref = paperdata.TRACKING_ERROR.get(name, {}).get(i) if paper_cmp else None
+            for k in range(3):
+                cell = f"**{fmt(m[k])}**"
+                if ref is not None:
+                    cell += f" ({fmt(ref[k])}; ×{m[k] / ref[k]:.2g})"
+                cells.append(cell)
+        out.append(f"| {name} | " + " | ".join(cells) + " |")
+    return out
+
+
+def _summary(sc, main, fine, real, checks, tables, paper_cmp) -> list[str]:
+    out = []
+    names = list(main)
+    tmax = {n: max(max(main[n].metrics.drone(i).tracking_error_max) for i in tables) for n in names}
+    tmin = {n: min(min(main[n].metrics.drone(i).tracking_error_max) for i in tables) for n in names}
+    out.append("Steady-state tracking error (max over the window, drones " + ", ".join(map(str, tables)) + "): "
+               + "; ".join(f"{n} {fmt(tmin[n])}–{fmt(tmax[n])} rad" for n in names) + ".")
+    if paper_cmp and {"SIDO", "IDO", "COM"} <= set(names):
+        p_ratio = paperdata.TRACKING_ERROR["COM"][2][0] / paperdata.TRACKING_ERROR["SIDO"][2][0]
+        m_ratio = tmax["COM"] / tmax["SIDO"]
+        out.append(
+            f"**The paper's COM errors (1.1–1.4·10⁻² rad, {p_ratio:.0f}× SIDO's) are not reproduced**: with the "
+            f"paper's gains our COM error is {fmt(tmax['COM'])} rad, {m_ratio:.2g}× SIDO's. "
+            f"With K_Θ = {sc.gains[0].k_theta[0]:g} and K_Ω = {sc.gains[0].k_omega[0]:g} the backstepping loop alone "
+            f"attenuates the unobserved disturbance to about |D|·c/(K_Θ K_Ω) ≈ "
+            f"{fmt(float(np.max(np.abs(main['COM'].result.signal('d')))) / (sc.gains[0].k_theta[0] * sc.gains[0].k_omega[0]))}·c "
+            f"in Ẽ_Θ; the observer is not what keeps the errors small."
+            if m_ratio < 10 else
+            f"COM's errors are {m_ratio:.2g}× SIDO's (paper: {p_ratio:.0f}×).")
+        sido_v = [main["SIDO"].metrics.drone(i).saturation_violation_pct for i in tables]
+        last = [main["SIDO"].metrics.drone(i).last_violation_time for i in tables]
+        if max(sido_v) > 0:
+            out.append(
+                f"**SIDO's commanded torque does exceed its bounds** ({', '.join(fmt(v) for v in sido_v)} % of the steps "
+                f"for drones {', '.join(map(str, tables))}, the last at t = {fmt(max(x for x in last if x is not None))} s): "
+                f"the paper's 0.0 % and “{paperdata.QUOTES['bounds']}” do not hold for the commanded torque. "
+                f"The auxiliary system does not limit U; it only shapes the errors.")
+        else:
+            out.append("SIDO's commanded torque stays within its bounds (paper: 0.0 %): agrees.")
+        for n in ("IDO", "COM"):
+            v = [main[n].metrics.drone(i).saturation_violation_pct for i in tables]
+            ref = [paperdata.SATURATION_VIOLATION_PCT[n][i] for i in tables]
+            out.append(f"{n} violates its bounds in {', '.join(fmt(x) for x in v)} % of the steps "
+                       f"(paper: {', '.join(f'{x:g}' for x in ref)} %)"
+                       + (": the paper's figures are not reproduced." if max(v) < 0.5 * min(ref) else "."))
+        conv = [main[n].metrics.drone(i).dtilde_convergence_time for n in ("SIDO", "IDO") for i in tables]
+        thr = main["SIDO"].metrics.dtilde_threshold
+        if any(c is None or c > 2 * paperdata.DTILDE_CONVERGENCE_TIME for c in conv):
+            worst = max(max(main[n].metrics.drone(i).dtilde_max_window) for n in ("SIDO", "IDO") for i in tables)
+            out.append(
+                f"**The observer does not converge in 0.5 s** (paper): with h₁ = 0.01, h₂ = 0.001 and ρ = "
+                f"(0.001, 0.01, 0.1), |D̃| stays up to {fmt(worst)} rad/s² in the window (threshold "
+                f"{fmt(thr)} rad/s²; convergence times: "
+                + ", ".join("never" if c is None else fmt(c) + " s" for c in conv) + "). Lemma 1 asks for "
+                "h₁ ≥ 1.5√P and h₂ ≥ 1.1P with P bounding the derivative of the lumped perturbation, which is "
+                "of order 1 here; the paper's gains are 2–3 orders of magnitude below that.")
+        else:
+            out.append("The observer's error falls below the threshold within "
+                       + ", ".join(fmt(c) for c in conv) + " s (paper: about 0.5 s).")
+    if checks:
+        ok = all(c.ok for c in checks)
+        worst = max(checks, key=lambda c: c.change / c.tolerance)
+        out.append(("Halving dt changes every metric by less than its stated tolerance"
+                    if ok else "**Halving dt changes some metrics by more than the stated tolerance**")
+                   + f" (worst: {worst.metric} of {worst.protocol}, drone {worst.drone}: "
+                   + (f"{worst.change * 100:.3g} %" if worst.kind == "rel" else f"{worst.change:.3g} pp")
+                   + ").")
+    if real:
+        parts = []
+        for n in names:
+            a = max(max(main[n].metrics.drone(i).tracking_error_max) for i in tables)
+            b = max(max(real[n].metrics.drone(i).tracking_error_max) for i in tables)
+            parts.append(f"{n} ×{b / a:.3g}")
+        out.append("Realisable `estimated` Ω̇_id against `exact` (ratio of the worst tracking error): "
+                   + ", ".join(parts) + ".")
+    return out

@@ -1,0 +1,546 @@
+"""Scenarios: every parameter of a study in one frozen object, to and from TOML.
+
+A :class:`Scenario` holds the graph, the drones, the gains, the leader and the disturbance
+(as expression strings of the restricted grammar of :mod:`symform.expr`), the differentiator
+reading, the law options, the initial conditions, the protocols to compare and the
+simulation settings. :func:`paper` is the paper's scenario. TOML files are validated field
+by field; every problem is gathered before raising :class:`~symform.errors.ScenarioError`,
+and unknown keys are errors (never silently ignored).
+"""
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import graph as graph_mod
+from .closedloop import Formation
+from .errors import ProblemList, ScenarioError, SymformError
+from .graph import Topology
+from .law import PROTOCOLS, Gains, LawConfig, PAPER_GAINS
+from .layout import AXES
+from .metrics import DEFAULT_DTILDE_THRESHOLD
+from .model import PAPER_DISTURBANCE, PAPER_DRONE, PAPER_LEADER, Disturbance, DroneParams, Leader
+from .observer import PAPER_DIFFERENTIATOR, DifferentiatorConfig
+from .simulate import METHODS, check_time_grid
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+__all__ = ["SimSettings", "Scenario", "paper", "load", "loads", "dumps", "BUILTIN"]
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """Simulation settings.
+
+    ``dt`` (s) integration step; ``horizon`` (s); ``sample_every`` steps per stored sample;
+    ``method`` one of :data:`symform.simulate.METHODS`; ``window_start`` (s) start of the
+    steady-state window of the metrics (``None``: half the horizon); ``dtilde_threshold``
+    (rad/s²) of the observer's convergence time.
+    """
+
+    dt: float = 1e-4
+    horizon: float = 20.0
+    sample_every: int = 10
+    method: str = "rk4"
+    window_start: float | None = None
+    dtilde_threshold: float = DEFAULT_DTILDE_THRESHOLD
+
+    def __post_init__(self):
+        p = ProblemList("simulation settings")
+        if self.method not in METHODS:
+            p.add("simulation.method", "one of " + ", ".join(map(repr, METHODS)), self.method)
+        if self.window_start is not None and not (
+                isinstance(self.window_start, (int, float)) and math.isfinite(self.window_start)
+                and 0 <= self.window_start < self.horizon):
+            p.add("simulation.window_start", f"a time in [0, horizon = {self.horizon}) s", self.window_start)
+        if not (isinstance(self.dtilde_threshold, (int, float)) and self.dtilde_threshold > 0
+                and math.isfinite(self.dtilde_threshold)):
+            p.add("simulation.dtilde_threshold", "a positive number (rad/s^2)", self.dtilde_threshold)
+        p.raise_if_any(ScenarioError)
+        try:
+            check_time_grid(self.dt, self.horizon, self.sample_every)
+        except SymformError as exc:
+            raise ScenarioError(str(exc).replace("invalid time grid", "invalid simulation settings")) from None
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.horizon / self.dt))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A complete study: what to simulate and how (see module docstring).
+
+    ``drones`` and ``gains`` have one entry per follower. ``theta0`` and ``omega0`` are the
+    initial attitudes and rates, shape (N, 3). ``protocols`` maps names to law configurations
+    (the paper's SIDO, IDO, COM by default); ``law`` holds the options shared by all of them.
+    """
+
+    name: str
+    topology: Topology
+    drones: tuple
+    gains: tuple
+    leader: Leader
+    disturbance: Disturbance
+    differentiator: DifferentiatorConfig
+    law: LawConfig
+    protocols: tuple
+    theta0: np.ndarray
+    omega0: np.ndarray
+    sim: SimSettings
+    description: str = ""
+    notes: tuple = ()
+
+    def __post_init__(self):
+        n = self.topology.n
+        p = ProblemList(f"scenario {self.name!r}")
+        if len(self.drones) != n:
+            p.add("drones", f"{n} entries (one per follower)", len(self.drones))
+        if len(self.gains) != n:
+            p.add("gains", f"{n} entries (one per follower)", len(self.gains))
+        for key in ("theta0", "omega0"):
+            v = np.asarray(getattr(self, key), dtype=float)
+            if v.shape != (n, 3):
+                p.add(f"initial.{key[:-1]}", f"an array of shape ({n}, 3)", f"shape {v.shape}")
+            elif not np.all(np.isfinite(v)):
+                bad = [f"drone {i + 1} {AXES[k]}" for i, k in zip(*np.nonzero(~np.isfinite(v)))]
+                p.add(f"initial.{key[:-1]}", "finite numbers", "non-finite at " + ", ".join(bad))
+            else:
+                v = v.copy()
+                v.setflags(write=False)
+                object.__setattr__(self, key, v)
+        names = [c.name for c in self.protocols]
+        if not names:
+            p.add("protocols", "at least one protocol", [])
+        if len(set(names)) != len(names):
+            p.add("protocols", "distinct names", names)
+        p.raise_if_any(ScenarioError)
+
+    @property
+    def n(self) -> int:
+        return self.topology.n
+
+    def protocol(self, name: str) -> LawConfig:
+        """The law configuration of protocol ``name``, with the scenario's shared law options."""
+        for c in self.protocols:
+            if c.name == name:
+                return c
+        raise ScenarioError(f"unknown protocol {name!r}; this scenario has {', '.join(c.name for c in self.protocols)}")
+
+    def formation(self, protocol: str, **law_changes) -> Formation:
+        """The closed loop of ``protocol``; ``law_changes`` override law options (e.g. ``omega_dot``)."""
+        cfg = self.protocol(protocol)
+        if law_changes:
+            cfg = cfg.with_(**law_changes)
+        return Formation(self.topology, self.drones, self.gains, self.leader, self.disturbance,
+                         cfg, self.differentiator)
+
+    def with_(self, **changes) -> "Scenario":
+        """A copy with fields replaced (validated again)."""
+        return replace(self, **changes)
+
+    def with_sim(self, **changes) -> "Scenario":
+        return replace(self, sim=replace(self.sim, **changes))
+
+    def with_law(self, **changes) -> "Scenario":
+        """A copy whose shared law options and every protocol get ``changes``."""
+        law = self.law.with_(**changes)
+        return replace(self, law=law, protocols=tuple(c.with_(**changes) for c in self.protocols))
+
+    def to_toml(self) -> str:
+        return dumps(self)
+
+
+# ---------------------------------------------------------------------- the paper
+PAPER_NOTES = (
+    "Graph: the paper does not print its graph; leader→1, 1→2, 1→3, 2→3, 2→4, 3→4 with unit "
+    "weights is symform's choice.",
+    "The paper's h1 = 0.01 and h2 = 0.001 are read as diag(h, h, h).",
+)
+
+
+def paper() -> Scenario:
+    """The paper's simulation scenario (4 followers, 20 s, dt = 1e-4)."""
+    n = 4
+    law = LawConfig()
+    return Scenario(
+        name="paper",
+        description="The paper's simulation: one virtual leader, four identical followers, "
+                    "SIDO vs IDO vs COM.",
+        topology=graph_mod.paper_default(),
+        drones=(PAPER_DRONE,) * n,
+        gains=(PAPER_GAINS,) * n,
+        leader=PAPER_LEADER,
+        disturbance=PAPER_DISTURBANCE,
+        differentiator=PAPER_DIFFERENTIATOR,
+        law=law,
+        protocols=tuple(_protocol_with_law(PROTOCOLS[k], law) for k in ("SIDO", "IDO", "COM")),
+        theta0=np.zeros((n, 3)),
+        omega0=np.zeros((n, 3)),
+        sim=SimSettings(),
+        notes=PAPER_NOTES,
+    )
+
+
+BUILTIN = {"paper": paper}
+
+
+def _protocol_with_law(proto: LawConfig, law: LawConfig) -> LawConfig:
+    return proto.with_(omega_dot=law.omega_dot, ido_observer_input=law.ido_observer_input,
+                       observer_init=law.observer_init)
+
+
+# ---------------------------------------------------------------------- TOML reading
+_TOP = {"name", "description", "notes", "protocols", "graph", "drone", "drones", "gains", "leader",
+        "disturbance", "differentiator", "law", "initial", "simulation", "custom_protocols"}
+_GRAPH = {"edges", "adjacency", "pinning", "n", "name"}
+_DRONE = {"inertia", "u_lower", "u_upper", "mass", "arm"}
+_GAINS = set(Gains.NAMES)
+_DIFF = {"order", "rho", "form", "gain_index", "output"}
+_LAW = {"omega_dot", "ido_observer_input", "observer_init"}
+_INITIAL = {"theta", "omega"}
+_SIM = {"dt", "horizon", "sample_every", "method", "window_start", "dtilde_threshold"}
+_CUSTOM = {"observer", "antisat"}
+
+
+def _unknown(table: dict, allowed: set, where: str, p: ProblemList) -> None:
+    for k in table:
+        if k not in allowed:
+            p.add(f"{where}{k}", "one of the keys " + ", ".join(sorted(allowed)), f"unknown key {k!r}")
+
+
+def _table(doc: dict, key: str, p: ProblemList) -> dict:
+    v = doc.get(key, {})
+    if not isinstance(v, dict):
+        p.add(key, "a table", type(v).__name__)
+        return {}
+    return v
+
+
+def _num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _check_numbers(value, where: str, p: ProblemList, shape_hint: str) -> bool:
+    def ok(x):
+        if isinstance(x, list):
+            return all(ok(y) for y in x)
+        return _num(x)
+    if not ok(value):
+        p.add(where, shape_hint, value)
+        return False
+    return True
+
+
+def loads(text: str, *, source: str = "<string>") -> Scenario:
+    """Parse and validate a scenario from TOML text (keys not given take the paper's values)."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: expected valid TOML, received a syntax error: {exc}") from None
+    return _from_doc(doc, source)
+
+
+def load(path: str | Path) -> Scenario:
+    """Read a scenario TOML file, or a built-in scenario by name (``"paper"``)."""
+    if str(path) in BUILTIN:
+        return BUILTIN[str(path)]()
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"scenario file {path}: expected an existing TOML file or one of the built-in "
+                            f"names ({', '.join(BUILTIN)}), received a path that does not exist")
+    return loads(path.read_text(encoding="utf-8"), source=str(path))
+
+
+def _from_doc(doc: dict, source: str) -> Scenario:
+    base = paper()
+    p = ProblemList(f"scenario {source}")
+    _unknown(doc, _TOP, "", p)
+    name = doc.get("name", Path(source).stem if source != "<string>" else "custom")
+    if not isinstance(name, str):
+        p.add("name", "a string", name)
+        name = "custom"
+    description = doc.get("description", "")
+    if not isinstance(description, str):
+        p.add("description", "a string", description)
+        description = ""
+    notes = doc.get("notes", [])
+    if not (isinstance(notes, list) and all(isinstance(s, str) for s in notes)):
+        p.add("notes", "a list of strings", notes)
+        notes = []
+
+    # graph
+    g = _table(doc, "graph", p)
+    _unknown(g, _GRAPH, "graph.", p)
+    topology = base.topology
+    try:
+        if "edges" in g and ("adjacency" in g or "pinning" in g):
+            p.add("graph", "either edges or adjacency + pinning", "both")
+        elif "edges" in g:
+            edges = g["edges"]
+            if not isinstance(edges, list):
+                p.add("graph.edges", "a list of [source, target] or [source, target, weight] (leader = 0)", edges)
+            else:
+                topology = graph_mod.from_edges(edges, g.get("n"), name=g.get("name", "from scenario file"))
+        elif "adjacency" in g or "pinning" in g:
+            if "adjacency" not in g or "pinning" not in g:
+                p.add("graph", "both adjacency and pinning", sorted(k for k in ("adjacency", "pinning") if k in g))
+            elif _check_numbers(g["adjacency"], "graph.adjacency", p, "an N x N array of numbers") and \
+                    _check_numbers(g["pinning"], "graph.pinning", p, "N numbers"):
+                topology = Topology(np.array(g["adjacency"], dtype=float), np.array(g["pinning"], dtype=float),
+                                    name=g.get("name", "from scenario file"))
+    except SymformError as exc:
+        p.note(str(exc))
+    n = topology.n
+
+    # drones
+    dtab = _table(doc, "drone", p)
+    _unknown(dtab, _DRONE, "drone.", p)
+    over = _table(doc, "drones", p)
+    drones, gains = [], []
+    gtab = _table(doc, "gains", p)
+    _unknown(gtab, _GAINS, "gains.", p)
+    for key in over:
+        if not (key.isdigit() and 1 <= int(key) <= n):
+            p.add(f"drones.{key}", f"a drone number between 1 and {n}", key)
+    for i in range(1, n + 1):
+        o = over.get(str(i), {})
+        if not isinstance(o, dict):
+            p.add(f"drones.{i}", "a table", o)
+            o = {}
+        _unknown(o, _DRONE | _GAINS, f"drones.{i}.", p)
+        dp = {k: getattr(PAPER_DRONE, k) for k in _DRONE}
+        dp.update(dtab)
+        dp.update({k: v for k, v in o.items() if k in _DRONE})
+        try:
+            drones.append(DroneParams(**dp))
+        except SymformError as exc:
+            p.note(f"drone {i}: {exc}")
+            drones.append(PAPER_DRONE)
+        gp = dict(PAPER_GAINS.to_dict())
+        gp.update(gtab)
+        gp.update({k: v for k, v in o.items() if k in _GAINS})
+        try:
+            gains.append(Gains(**gp))
+        except SymformError as exc:
+            p.note(f"drone {i}: {exc}")
+            gains.append(PAPER_GAINS)
+
+    # expressions
+    leader, disturbance = base.leader, base.disturbance
+    for key, cls, default in (("leader", Leader, base.leader), ("disturbance", Disturbance, base.disturbance)):
+        t = _table(doc, key, p)
+        _unknown(t, set(AXES), f"{key}.", p)
+        vals = default.to_dict()
+        vals.update({k: v for k, v in t.items() if k in AXES})
+        try:
+            obj = cls(**vals)
+        except SymformError as exc:
+            p.note(str(exc))
+            obj = default
+        if key == "leader":
+            leader = obj
+        else:
+            disturbance = obj
+
+    # differentiator, law
+    dfd = _table(doc, "differentiator", p)
+    _unknown(dfd, _DIFF, "differentiator.", p)
+    diff = base.differentiator
+    try:
+        vals = base.differentiator.to_dict()
+        vals.update({k: v for k, v in dfd.items() if k in _DIFF})
+        diff = DifferentiatorConfig(**vals)
+    except SymformError as exc:
+        p.note(str(exc))
+    lt = _table(doc, "law", p)
+    _unknown(lt, _LAW, "law.", p)
+    law = base.law
+    try:
+        law = LawConfig(**{k: v for k, v in lt.items() if k in _LAW})
+    except SymformError as exc:
+        p.note(str(exc))
+
+    # protocols
+    custom = _table(doc, "custom_protocols", p)
+    known = dict(PROTOCOLS)
+    for cname, spec in custom.items():
+        if not isinstance(spec, dict):
+            p.add(f"custom_protocols.{cname}", "a table with observer and antisat", spec)
+            continue
+        _unknown(spec, _CUSTOM, f"custom_protocols.{cname}.", p)
+        try:
+            known[cname] = LawConfig(cname, observer=spec.get("observer", True), antisat=spec.get("antisat", True))
+        except SymformError as exc:
+            p.note(f"custom_protocols.{cname}: {exc}")
+    names = doc.get("protocols", list(PROTOCOLS) if not custom else list(PROTOCOLS) + list(custom))
+    protocols = []
+    if not (isinstance(names, list) and all(isinstance(s, str) for s in names)):
+        p.add("protocols", "a list of protocol names", names)
+        names = []
+    for s in names:
+        if s not in known:
+            p.add("protocols", "names among " + ", ".join(known), f"unknown protocol {s!r}")
+        else:
+            protocols.append(_protocol_with_law(known[s], law))
+
+    # initial conditions
+    it = _table(doc, "initial", p)
+    _unknown(it, _INITIAL, "initial.", p)
+    init = {}
+    for key in ("theta", "omega"):
+        v = it.get(key, 0.0)
+        if not _check_numbers(v, f"initial.{key}", p, f"a number, 3 numbers, or {n} rows of 3 numbers"):
+            init[key] = np.zeros((n, 3))
+            continue
+        arr = np.array(v, dtype=float)
+        if arr.ndim == 0 or arr.shape == (3,):
+            arr = np.broadcast_to(arr, (n, 3))
+        if arr.shape != (n, 3):
+            p.add(f"initial.{key}", f"a number, 3 numbers, or {n} rows of 3 numbers", f"shape {arr.shape}")
+            arr = np.zeros((n, 3))
+        elif not np.all(np.isfinite(arr)):
+            bad = [f"drone {i + 1} {AXES[k]}" for i, k in zip(*np.nonzero(~np.isfinite(arr)))]
+            p.add(f"initial.{key}", "finite numbers", "non-finite at " + ", ".join(bad))
+            arr = np.zeros((n, 3))
+        init[key] = np.array(arr)
+
+    # simulation
+    st = _table(doc, "simulation", p)
+    _unknown(st, _SIM, "simulation.", p)
+    sim = base.sim
+    types_ok = True
+    for k, v in st.items():
+        if k in ("dt", "horizon", "window_start", "dtilde_threshold") and not _num(v):
+            p.add(f"simulation.{k}", "a number", v)
+            types_ok = False
+        if k == "sample_every" and (not isinstance(v, int) or isinstance(v, bool)):
+            p.add("simulation.sample_every", "an integer", v)
+            types_ok = False
+        if k == "method" and not isinstance(v, str):
+            p.add("simulation.method", "a string", v)
+            types_ok = False
+    if types_ok:
+        try:
+            sim = SimSettings(**{k: v for k, v in st.items() if k in _SIM})
+        except SymformError as exc:
+            p.note(str(exc))
+
+    p.raise_if_any(ScenarioError)
+    try:
+        return Scenario(name=name, description=description, topology=topology, drones=tuple(drones),
+                        gains=tuple(gains), leader=leader, disturbance=disturbance, differentiator=diff,
+                        law=law, protocols=tuple(protocols), theta0=init["theta"], omega0=init["omega"],
+                        sim=sim, notes=tuple(notes))
+    except SymformError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+
+
+# ---------------------------------------------------------------------- TOML writing
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        r = repr(v)
+        return r if any(c in r for c in ".e") else r + ".0"
+    if isinstance(v, str):
+        out = ['"']
+        for ch in v:
+            if ch in '"\\':
+                out.append("\\" + ch)
+            elif ord(ch) < 0x20 or ch == "\x7f":
+                out.append(f"\\u{ord(ch):04x}")
+            else:
+                out.append(ch)
+        out.append('"')
+        return "".join(out)
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _compact(v):
+    """A 3-vector with equal entries as one number."""
+    arr = np.asarray(v, dtype=float)
+    if arr.ndim == 1 and arr.size == 3 and np.all(arr == arr[0]):
+        return float(arr[0])
+    return arr.tolist()
+
+
+def dumps(sc: Scenario) -> str:
+    """The scenario as TOML text that :func:`loads` reads back to an equal scenario."""
+    lines = [f"# symform scenario {sc.name!r}", f"name = {_toml_value(sc.name)}"]
+    if sc.description:
+        lines.append(f"description = {_toml_value(sc.description)}")
+    if sc.notes:
+        lines.append(f"notes = {_toml_value(list(sc.notes))}")
+    lines.append(f"protocols = {_toml_value([c.name for c in sc.protocols])}")
+
+    def table(title, items, comment=None):
+        lines.append("")
+        if comment:
+            lines.append(f"# {comment}")
+        lines.append(f"[{title}]")
+        for k, v in items:
+            lines.append(f"{k} = {_toml_value(v)}")
+
+    custom = [c for c in sc.protocols if c.name not in PROTOCOLS
+              or (PROTOCOLS[c.name].observer, PROTOCOLS[c.name].antisat) != (c.observer, c.antisat)]
+    topo = sc.topology
+    table("graph", [("n", topo.n), ("edges", [[s, t, w] if w != 1.0 else [s, t] for s, t, w in topo.edges])],
+          "edges: [source, target(, weight)]; information flows source -> target; the leader is 0")
+    d0, g0 = sc.drones[0], sc.gains[0]
+    table("drone", [("inertia", d0.inertia.tolist()), ("u_lower", d0.u_lower.tolist()),
+                    ("u_upper", d0.u_upper.tolist()), ("mass", d0.mass), ("arm", d0.arm)],
+          "N m s^2/rad, N m, kg, m")
+    table("gains", list(g0.to_dict().items()), "diagonal gains: one number for all axes, or [roll, pitch, yaw]")
+    for i in range(1, sc.n):
+        dd, gg = sc.drones[i], sc.gains[i]
+        items = []
+        for k in ("inertia", "u_lower", "u_upper"):
+            if not np.array_equal(getattr(dd, k), getattr(d0, k)):
+                items.append((k, getattr(dd, k).tolist()))
+        for k in ("mass", "arm"):
+            if getattr(dd, k) != getattr(d0, k):
+                items.append((k, getattr(dd, k)))
+        for k in Gains.NAMES:
+            if getattr(gg, k) != getattr(g0, k):
+                items.append((k, _compact(getattr(gg, k))))
+        if items:
+            table(f"drones.{i + 1}", items)
+    table("leader", list(sc.leader.to_dict().items()), "Theta_0(t), rad")
+    table("disturbance", list(sc.disturbance.to_dict().items()),
+          "D_i(phi, theta, psi, dphi, dtheta, dpsi, t), rad/s^2")
+    table("differentiator", list(sc.differentiator.to_dict().items()))
+    table("law", [("omega_dot", sc.law.omega_dot), ("ido_observer_input", sc.law.ido_observer_input),
+                  ("observer_init", sc.law.observer_init)])
+    for c in custom:
+        table(f"custom_protocols.{c.name}", [("observer", c.observer), ("antisat", c.antisat)])
+
+    def init(v):
+        v = np.asarray(v)
+        return _compact(v[0]) if np.all(v == v[0]) else v.tolist()
+
+    table("initial", [("theta", init(sc.theta0)), ("omega", init(sc.omega0))], "rad, rad/s")
+    s = sc.sim
+    items = [("dt", s.dt), ("horizon", s.horizon), ("sample_every", s.sample_every), ("method", s.method)]
+    if s.window_start is not None:
+        items.append(("window_start", s.window_start))
+    items.append(("dtilde_threshold", s.dtilde_threshold))
+    table("simulation", items)
+    return "\n".join(lines) + "\n"

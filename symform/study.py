@@ -1,0 +1,122 @@
+"""Studies: run a scenario's protocols, and the step-size check of the paper report.
+
+A :class:`Run` is one simulation with its metrics; :func:`run_protocols` runs every protocol
+of a scenario under one ``Omega_id'`` mode and step; :func:`step_check` compares two step
+sizes metric by metric against tolerances stated in :data:`STEP_TOLERANCES`.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from . import metrics as metrics_mod
+from .scenario import Scenario
+from .simulate import SimulationResult, simulate
+
+__all__ = ["Run", "run_protocols", "STEP_TOLERANCES", "StepCheckRow", "step_check"]
+
+
+@dataclass(frozen=True, eq=False)
+class Run:
+    """One simulation of one protocol, and its metrics."""
+
+    protocol: str
+    omega_dot: str
+    dt: float
+    result: SimulationResult
+    metrics: metrics_mod.Metrics
+
+    @property
+    def label(self) -> str:
+        return f"{self.protocol} ({self.omega_dot}, dt={self.dt:g} s)"
+
+
+def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float | None = None,
+                  protocols=None, progress: Callable[[str], None] | None = None) -> dict[str, Run]:
+    """Simulate each protocol of ``scenario``; returns ``{protocol name: Run}``.
+
+    ``omega_dot`` overrides the scenario's ``Omega_id'`` mode; ``dt`` its step (the stored
+    sample period is kept: ``sample_every`` scales with it).
+    """
+    sim = scenario.sim
+    step = sim.dt if dt is None else dt
+    every = max(1, int(round(sim.sample_every * sim.dt / step)))
+    out = {}
+    names = protocols or [c.name for c in scenario.protocols]
+    for name in names:
+        changes = {} if omega_dot is None else {"omega_dot": omega_dot}
+        formation = scenario.formation(name, **changes)
+        x0 = formation.initial_state(scenario.theta0, scenario.omega0)
+        mode = formation.config.omega_dot
+        t0 = time.perf_counter()
+        if progress:
+            progress(f"  {name:5s} Omega_id' {mode:9s} dt={step:g} s: {sim.steps * sim.dt / step:.0f} steps ...")
+        result = simulate(formation, x0, dt=step, horizon=sim.horizon, sample_every=every, method=sim.method,
+                          meta={"scenario": scenario.name})
+        m = metrics_mod.compute(result, sim.window_start, sim.dtilde_threshold)
+        if progress:
+            progress(f"        done in {time.perf_counter() - t0:.1f} s")
+        out[name] = Run(name, mode, step, result, m)
+    return out
+
+
+#: Tolerances of the step-size check, stated before looking at the numbers.
+#: ``("rel", r)``: relative change at most r. The steady-state errors are driven by smooth
+#: signals, for which RK4's error is O(dt^4); 1 % leaves room for the sliding-mode terms.
+#: ``("steps", k)``: the saturation share is counted in whole steps, one step being
+#: ``100 dt / T`` percentage points of the coarse run (5e-4 pp on the paper's grid); the
+#: start and the end of a violation episode are each resolved to within a step, so a
+#: change of at most ``k`` coarse steps' worth (``k * 100 dt / T`` pp) is expected.
+STEP_TOLERANCES = {
+    "tracking_error_max": ("rel", 0.01),
+    "tracking_error_rms": ("rel", 0.01),
+    "consistency_error_max": ("rel", 0.01),
+    "consistency_error_rms": ("rel", 0.01),
+    "saturation_violation_pct": ("steps", 2),
+}
+
+
+@dataclass(frozen=True)
+class StepCheckRow:
+    protocol: str
+    drone: int
+    metric: str
+    coarse: float
+    fine: float
+    change: float
+    kind: str
+    tolerance: float
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.change <= self.tolerance)
+
+
+def step_check(coarse: dict[str, Run], fine: dict[str, Run]) -> list[StepCheckRow]:
+    """Compare every metric of :data:`STEP_TOLERANCES` between two step sizes.
+
+    Errors that are exactly zero in both runs (a drone without follower neighbours has no
+    consistency error) compare as unchanged.
+    """
+    rows = []
+    for name, run in coarse.items():
+        other = fine[name]
+        step_pp = 100.0 * run.dt / run.metrics.horizon
+        for d in run.metrics.drones:
+            e = other.metrics.drone(d.drone)
+            for metric, (kind, tol) in STEP_TOLERANCES.items():
+                if kind == "steps":
+                    kind, tol = "abs", tol * step_pp
+                a = np.atleast_1d(getattr(d, metric)).astype(float)
+                b = np.atleast_1d(getattr(e, metric)).astype(float)
+                if kind == "rel":
+                    scale = np.maximum(np.abs(b), 1e-300)
+                    ch = np.where((a == 0) & (b == 0), 0.0, np.abs(a - b) / scale)
+                else:
+                    ch = np.abs(a - b)
+                k = int(np.argmax(ch))
+                rows.append(StepCheckRow(name, d.drone, metric, float(a[k]), float(b[k]), float(ch[k]), kind, tol))
+    return rows
