@@ -136,16 +136,29 @@ class DifferentiatorConfig:
 PAPER_DIFFERENTIATOR = DifferentiatorConfig()
 
 
-def levant_gains(lipschitz: float, order: int = 2) -> tuple[float, ...]:
-    """Levant's recommended ``rho_k = lambda_k L^{1/(k+1)}`` (Levant numbering, ``gain_index='levant'``).
+def levant_gains(lipschitz: float, order: int = 2, form: str = "recursive") -> tuple[float, ...]:
+    """Levant's recommended gains ``rho_0..rho_n`` (Levant numbering, ``gain_index='levant'``).
 
-    ``L`` bounds ``|f^(n+1)|``, the (n+1)-th derivative of the differentiated signal.
+    ``L`` bounds ``|f^(n+1)|``, the (n+1)-th derivative of the differentiated signal. For the
+    recursive form ``rho_k = lambda_k L^{1/(k+1)}`` (Levant 2003). The non-recursive form
+    with the same behaviour has, top-down, ``kappa_0 = g_0`` and
+    ``kappa_k = g_k kappa_(k-1)^{(n-k)/(n-k+1)}`` with ``g`` the recursive top-down gains.
     """
     if not (np.isfinite(lipschitz) and lipschitz > 0):
         raise ParameterError(f"levant_gains: expected a positive finite Lipschitz constant, received {lipschitz!r}")
-    if not 1 <= order <= 5:
+    if not (isinstance(order, (int, np.integer)) and 1 <= order <= 5):
         raise ParameterError(f"levant_gains: expected an order between 1 and 5, received {order!r}")
-    return tuple(LEVANT_LAMBDA[k] * lipschitz ** (1.0 / (k + 1)) for k in range(order + 1))
+    if form not in FORMS:
+        raise ParameterError(f"levant_gains: expected form in {FORMS}, received {form!r}")
+    n = int(order)
+    rho = [LEVANT_LAMBDA[k] * lipschitz ** (1.0 / (k + 1)) for k in range(n + 1)]
+    if form == "nonrecursive":
+        top = rho[::-1]
+        kappa = [top[0]]
+        for k in range(1, n + 1):
+            kappa.append(top[k] * kappa[-1] ** ((n - k) / (n - k + 1)))
+        rho = kappa[::-1]
+    return tuple(rho)
 
 
 def differentiator(z: list, f, rho, cfg: DifferentiatorConfig):

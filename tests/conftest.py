@@ -14,3 +14,7 @@ PAPER_TXT = ROOT.parent / "shared" / "paper.txt"
 def rng():
     """A seeded generator: every random test point is reproducible."""
     return np.random.default_rng(20261213)
+
+import sys
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/reference.py, the independent transcription

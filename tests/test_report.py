@@ -1,0 +1,82 @@
+"""The main job end to end on a shortened paper scenario (the full run is marked slow)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from symform import scenario
+from symform.report import paper as report
+
+
+def _strip_wall(doc):
+    if isinstance(doc, dict):
+        return {k: _strip_wall(v) for k, v in doc.items() if k != "wall_time_s"}
+    if isinstance(doc, list):
+        return [_strip_wall(v) for v in doc]
+    return doc
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    sc = scenario.paper().with_sim(horizon=0.03)
+    out = tmp_path_factory.mktemp("report")
+    files = report.build(sc, out, progress=None)
+    return sc, files
+
+
+def test_metrics_json_has_the_agreed_shape(quick):
+    sc, files = quick
+    doc = json.loads(files.metrics.read_text())
+    assert doc["scenario"] == "paper" and doc["dt"] == 1e-4 and doc["horizon"] == pytest.approx(0.03)
+    assert doc["window"] == pytest.approx([0.015, 0.03])
+    assert set(doc["protocols"]) == {"SIDO", "IDO", "COM"}
+    for proto in doc["protocols"].values():
+        assert set(proto["drones"]) == {"1", "2", "3", "4"}
+        for d in proto["drones"].values():
+            assert len(d["tracking_error_max"]) == 3 and len(d["tracking_error_rms"]) == 3
+            for key in ("consistency_error_max", "consistency_error_rms", "saturation_violation_pct"):
+                assert isinstance(d[key], float)
+    assert set(doc["realisable"]["protocols"]) == {"SIDO", "IDO", "COM"}
+    assert isinstance(doc["step_check"]["passed"], bool)
+
+
+def test_markdown_has_the_papers_tables_and_states_our_choices(quick):
+    sc, files = quick
+    md = files.markdown.read_text()
+    for heading in ("Table 1", "Table 2", "Table 3", "Interpretation choices", "Step-size check",
+                    "Metric definitions", "Realisable"):
+        assert heading in md
+    assert "the paper does not print its graph" in md and "our choice" in md.lower()
+    assert "| SIDO |" in md and "Drone 2: Roll Error" in md and "Drone 4: Yaw Error" in md
+    # the paper's own values stand beside ours
+    assert "2.50e-05" in md and "paper 28.7" in md
+    for f in files.figures:
+        assert f.exists() and f.stat().st_size > 10_000 and f.name in md
+
+
+def test_regenerating_gives_the_same_bytes(quick, tmp_path):
+    sc, files = quick
+    again = report.build(sc, tmp_path, progress=None)
+    for a, b in zip(files.figures, again.figures):
+        assert a.read_bytes() == b.read_bytes(), a.name
+    assert _strip_wall(json.loads(files.metrics.read_text())) == _strip_wall(json.loads(again.metrics.read_text()))
+
+
+@pytest.mark.slow
+def test_committed_paper_report_is_what_the_code_measures(tmp_path):
+    """The full paper run (minutes): the committed metrics are reproduced and dt/2 agrees."""
+    files = report.build(scenario.paper(), tmp_path, progress=None)
+    fresh = json.loads(files.metrics.read_text())
+    committed = json.loads((ROOT / "reports" / "paper" / "metrics.json").read_text())
+    assert fresh["step_check"]["passed"]
+    for name, proto in fresh["protocols"].items():
+        for i, d in proto["drones"].items():
+            c = committed["protocols"][name]["drones"][i]
+            for key in ("tracking_error_max", "tracking_error_rms", "consistency_error_max",
+                        "saturation_violation_pct"):
+                # the same code on another machine: a sign() flip at round-off can move a long
+                # sliding-mode trajectory slightly (TRAPS.md), so metrics agree to 0.1 %, not bits
+                assert np.allclose(d[key], c[key], rtol=1e-3, atol=1e-12), (name, i, key)
