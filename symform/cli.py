@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 from pathlib import Path
@@ -25,12 +26,17 @@ def _say(msg: str) -> None:
     print(msg, flush=True)
 
 
+def _file_stem(text: str) -> str:
+    """``text`` as a file-name stem: no dots (``Path.with_suffix`` would cut at them), no separators."""
+    return re.sub(r"[^A-Za-z0-9_-]+", "_", text).strip("_") or "scenario"
+
+
 def _cmd_report(args) -> int:
     from . import scenario as scn
     from .report import paper as report
 
     sc = scn.load(args.scenario)
-    out = Path(args.out) if args.out else Path("reports") / sc.name
+    out = Path(args.out) if args.out else Path("reports") / _file_stem(sc.name)
     report.build(sc, out, progress=_say, realisable=not args.no_realisable,
                  step_check_runs=not args.no_step_check)
     return 0
@@ -50,11 +56,11 @@ def _cmd_simulate(args) -> int:
     runs = run_protocols(sc, omega_dot=args.omega_dot, protocols=names, progress=_say)
     summary = {}
     for name, run in runs.items():
-        stem = out / f"{sc.name}_{name}_{run.omega_dot}"
+        stem = out / _file_stem(f"{sc.name}_{name}_{run.omega_dot}")
         npz, js = run.result.save(stem)
         files = [str(npz), str(js)]
         if args.csv:
-            files.append(str(run.result.to_csv(stem.with_suffix(".csv"))))
+            files.append(str(run.result.to_csv(stem.with_name(stem.name + ".csv"))))
         mpath = stem.with_name(stem.name + "_metrics.json")
         tmp = mpath.with_name(mpath.name + ".tmp")
         tmp.write_text(json.dumps(run.metrics.to_dict(), indent=1) + "\n")
@@ -103,7 +109,23 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("action", choices=["show", "list"])
     c.add_argument("name", nargs="?", help="built-in name or TOML file")
     c.set_defaults(func=_cmd_scenario)
+
+    # subcommands that live with their subsystem (verify, codegen): each module has register(sub)
+    import importlib
+
+    for mod in EXTENSIONS:
+        try:
+            module = importlib.import_module(mod)
+        except ImportError as exc:
+            if exc.name is None or not (mod + ".").startswith(exc.name + "."):
+                raise                    # a broken module must not hide behind a missing one
+            continue
+        module.register(sub)
     return p
+
+
+#: Modules that add a subcommand through ``register(subparsers)``.
+EXTENSIONS = ("symform.verify.cli", "symform.codegen.cli")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -113,6 +135,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except SymformError as exc:
+        print(f"symform {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # e.g. --out names an existing file, or a directory that cannot be written
         print(f"symform {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

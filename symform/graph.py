@@ -52,7 +52,8 @@ class Topology:
     adjacency: np.ndarray
     pinning: np.ndarray
     name: str = "custom"
-    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+    # init=False: dataclasses.replace() must not hand a copy the original's cached results
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         problems = ProblemList("topology")
@@ -99,6 +100,7 @@ class Topology:
                 msg += ". Add a pinning weight b_i0 > 0 or an edge from a reachable drone."
                 problems.note(msg)
         problems.raise_if_any(GraphError)
+        A, b = A + 0.0, b + 0.0  # -0.0 -> 0.0: equal topologies must hash alike (__hash__ uses the bytes)
         A.setflags(write=False)
         b.setflags(write=False)
         object.__setattr__(self, "adjacency", A)
@@ -299,8 +301,12 @@ def from_edges(edges: Iterable[Sequence], n: int | None = None, *, name: str = "
         try:
             w = float(w)
         except (TypeError, ValueError):
-            problems.add(f"edge {k} weight", "a number", w)
+            problems.add(f"edge {k} weight", "a positive finite number", w)
             ok = False
+        else:
+            if not (np.isfinite(w) and w > 0):  # a listed edge with weight 0 would silently vanish
+                problems.add(f"edge {k} weight", "a positive finite number", w)
+                ok = False
         if ok:
             parsed.append((int(s), int(t), w))
     problems.raise_if_any(GraphError)
@@ -310,17 +316,17 @@ def from_edges(edges: Iterable[Sequence], n: int | None = None, *, name: str = "
         raise GraphError(f"invalid edge list: expected at least one follower, received n = {n!r}")
     A = np.zeros((n, n))
     b = np.zeros(n)
+    seen = set()
     for k, (s, t, w) in enumerate(parsed):
         if s > n or t > n:
             problems.add(f"edge {k}", f"drone numbers between 1 and n = {n}", (s, t))
             continue
+        if (s, t) in seen:
+            problems.add(f"edge {k}", "each edge once", f"duplicate {'leader' if s == 0 else s}→{t}")
+        seen.add((s, t))
         if s == 0:
-            if b[t - 1]:
-                problems.add(f"edge {k}", "each edge once", f"duplicate leader→{t}")
             b[t - 1] = w
         else:
-            if A[t - 1, s - 1]:
-                problems.add(f"edge {k}", "each edge once", f"duplicate {s}→{t}")
             A[t - 1, s - 1] = w
     problems.raise_if_any(GraphError)
     return Topology(A, b, name=name)

@@ -45,6 +45,11 @@ OBSERVER_INITS = ("consistent", "zero")
 
 
 def _gain3(name, value, p: ProblemList) -> tuple:
+    from .model import _has_bool
+
+    if _has_bool(value):
+        p.add(name, "a positive number or 3 positive numbers (diagonal), not booleans", value)
+        return (np.nan,) * 3
     try:
         v = np.array(value, dtype=float)
     except (TypeError, ValueError):
@@ -262,7 +267,9 @@ class DroneLaw:
         ``u_cmd``, ``xdot``, ...).
     kernel : casadi.Function
         ``(x, nbr, leader, p, dist) -> (xdot, <signals>)``; ``nbr = [s_theta; s_omega; s_domega]``,
-        ``leader = [theta0; dtheta0; ddtheta0]``.
+        ``leader = [theta0; dtheta0; ddtheta0]``. With ``free_saturation=True`` (the verification
+        view) it takes a sixth input ``u_applied`` that replaces ``sat(U)`` everywhere, so identities
+        can be proved for any applied torque.
     u_affine : casadi.Function
         ``(x, nbr, leader, p) -> (q, g)`` with ``u_cmd = q + g * s_domega`` exactly
         (``u_cmd`` is affine in the neighbours' accelerations; checked at build).
@@ -271,9 +278,11 @@ class DroneLaw:
     NBR = Block([("s_theta", 3), ("s_omega", 3), ("s_domega", 3)])
     LEADER = Block([("theta0", 3), ("dtheta0", 3), ("ddtheta0", 3)])
 
-    def __init__(self, cfg: LawConfig, diff: DifferentiatorConfig = observer.PAPER_DIFFERENTIATOR):
+    def __init__(self, cfg: LawConfig, diff: DifferentiatorConfig = observer.PAPER_DIFFERENTIATOR,
+                 *, free_saturation: bool = False):
         self.cfg = cfg
         self.diff = diff
+        self.free_saturation = bool(free_saturation)
         n = diff.order
         self.state = _state_block(cfg, n)
         self.params = _param_block(n)
@@ -290,14 +299,17 @@ class DroneLaw:
         sym.update(self.LEADER.split(lead))
         sym.update(self.params.split(p))
         sym["d"] = d
-        self.sym = sym
         self._flat = {"x": x, "nbr": nbr, "leader": lead, "p": p, "dist": d}
+        if self.free_saturation:
+            sym["u_applied"] = self._flat["u_applied"] = ca.SX.sym("u_applied", 3)
+        self.sym = sym
         self.expr = self._build(sym)
 
         e = self.expr
         outs = [e["xdot"]] + [e[f.name] for f in self.signals]
-        self.kernel = ca.Function("drone_kernel", [x, nbr, lead, p, d], outs,
-                                  ["x", "nbr", "leader", "p", "dist"], ["xdot"] + list(self.signals.names))
+        names_in = list(self._flat)
+        self.kernel = ca.Function("drone_kernel", [self._flat[k] for k in names_in], outs,
+                                  names_in, ["xdot"] + list(self.signals.names))
         u = e["u_cmd"]
         s_domega = sym["s_domega"]
         q = ca.substitute(u, s_domega, ca.SX.zeros(3))
@@ -334,7 +346,8 @@ class DroneLaw:
         e_omega = rate_error(omega, omega_id, xi_omega)
         u = control_law(e_theta, e_omega, f, g, d_hat, omega_id_dot, xi_theta, xi_omega,
                         s["k_omega"], s["p_omega"], c)
-        u_sat = model.sat(u, s["u_lower"], s["u_upper"])
+        # the applied torque: sat(U), or (verification view) a free symbol standing for any applied torque
+        u_sat = s["u_applied"] if self.free_saturation else model.sat(u, s["u_lower"], s["u_upper"])
         delta_u = u_sat - u                                      # paper: Delta U_i (Assumption 3)
         accel = model.angular_acceleration(omega, u_sat, s["d"], J)
 
@@ -378,9 +391,21 @@ class DroneLaw:
             out[self.params.slice(fld.name)] = vals[fld.name]
         return out
 
+    @property
+    def inputs(self) -> dict:
+        """The flat SX input vectors by name (``x, nbr, leader, p, dist`` and, free, ``u_applied``)."""
+        return dict(self._flat)
+
+    def input_labels(self, name: str) -> list[str]:
+        """One label per element of flat input ``name`` (e.g. ``theta.roll``, ``deg``)."""
+        blocks = {"x": self.state, "nbr": self.NBR, "leader": self.LEADER, "p": self.params}
+        if name in blocks:
+            return blocks[name].labels()
+        return [f"{'d' if name == 'dist' else name}.{a}" for a in AXES]
+
     def function(self, outputs: list[str], inputs: list[str] | None = None) -> ca.Function:
-        """A CasADi function of named expressions, inputs by name (default: the five flat inputs)."""
-        ins = inputs or ["x", "nbr", "leader", "p", "dist"]
+        """A CasADi function of named expressions, inputs by name (default: every flat input)."""
+        ins = inputs or list(self._flat)
         return ca.Function("drone_" + "_".join(outputs), [self._flat[k] for k in ins],
                            [self.expr[k] for k in outputs], ins, outputs)
 

@@ -142,8 +142,8 @@ class FormationLayout:
         self.size = self.block.size * self.n + self.shared.size
 
     def _drone(self, drone: int) -> int:
-        if not (1 <= drone <= self.n):
-            raise IndexError(f"drone number must be between 1 and {self.n}, received {drone}")
+        if isinstance(drone, bool) or not isinstance(drone, (int, np.integer)) or not (1 <= drone <= self.n):
+            raise IndexError(f"drone number: expected an integer between 1 and {self.n}, received {drone!r}")
         return drone - 1
 
     def slice(self, drone: int | None, name: str) -> slice:
@@ -168,6 +168,13 @@ class FormationLayout:
             raise IndexError(f"field {name!r} has {f.size} components, received index {component}")
         return self.slice(drone, name).start + component
 
+    def _check_name(self, name: str) -> None:
+        if name not in self.block and name not in self.shared:
+            names = ", ".join(self.block.names)
+            if self.shared.names:
+                names += " (per drone) or " + ", ".join(self.shared.names) + " (shared)"
+            raise KeyError(f"unknown field {name!r}; expected one of {names}")
+
     def indices(self, name: str) -> np.ndarray:
         """Flat indices of a per-drone field for all drones, shape (N, size)."""
         s = self.block.slice(name)
@@ -182,6 +189,7 @@ class FormationLayout:
         data = np.asarray(data)
         if data.shape[-1] != self.size:
             raise ValueError(f"expected arrays whose last axis has length {self.size}, received shape {data.shape}")
+        self._check_name(name)
         if name in self.block:
             return data[..., self.indices(name)]
         return data[..., self.slice(None, name)]
@@ -204,19 +212,25 @@ class FormationLayout:
             self._label_map = {lab: k for k, lab in enumerate(self.labels())}
             return self.label_index(label)
         except KeyError:
-            raise KeyError(f"unknown signal label {label!r}; labels look like "
-                           f"{self.labels()[0]!r}") from None
+            labels = self.labels()
+            hint = f"labels look like {labels[0]!r}" if labels else "this layout has no entries"
+            raise KeyError(f"unknown signal label {label!r}; {hint}") from None
 
     def pack(self, values: dict[str, np.ndarray], fill: float = 0.0) -> np.ndarray:
         """Build a flat vector from ``{field: array (N, size)}`` (per-drone) or ``(size,)`` (shared)."""
         out = np.full(self.size, fill, dtype=float)
         for name, v in values.items():
+            self._check_name(name)
             v = np.asarray(v, dtype=float)
             if name in self.block:
-                size = self.block.field(name).size
-                out[self.indices(name)] = np.broadcast_to(v, (self.n, size))
+                shape, where = (self.n, self.block.field(name).size), self.indices(name)
             else:
-                out[self.slice(None, name)] = v
+                shape, where = (self.shared.field(name).size,), self.slice(None, name)
+            try:
+                out[where] = np.broadcast_to(v, shape)
+            except ValueError:
+                raise ValueError(f"field {name!r}: expected an array of shape {shape} (or one that broadcasts "
+                                 f"to it), received shape {v.shape}") from None
         return out
 
     def to_dict(self) -> dict:

@@ -31,7 +31,18 @@ __all__ = [
 ]
 
 
+def _has_bool(value) -> bool:
+    if isinstance(value, (bool, np.bool_)):
+        return True
+    if isinstance(value, (list, tuple)):
+        return any(_has_bool(v) for v in value)
+    return isinstance(value, np.ndarray) and value.dtype == bool
+
+
 def _vec3(name: str, value, problems: ProblemList, *, positive: bool = False) -> np.ndarray:
+    if _has_bool(value):
+        problems.add(name, "3 numbers (roll, pitch, yaw) or one number, not booleans", value)
+        return np.full(3, np.nan)
     try:
         v = np.array(value, dtype=float)
     except (TypeError, ValueError):
@@ -81,7 +92,7 @@ class DroneParams:
                           f"lower={lo[k]:g}, upper={hi[k]:g}")
         for name in ("mass", "arm"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 p.add(name, "a positive finite number", v)
         p.raise_if_any(ParameterError)
         for name, v in (("inertia", J), ("u_lower", lo), ("u_upper", hi)):
@@ -94,7 +105,8 @@ class DroneParams:
         ) and (self.mass, self.arm) == (other.mass, other.arm)
 
     def __hash__(self):
-        return hash((self.inertia.tobytes(), self.u_lower.tobytes(), self.u_upper.tobytes()))
+        # + 0.0 maps -0.0 to 0.0, so equal parameters hash equally
+        return hash(tuple((getattr(self, k) + 0.0).tobytes() for k in ("inertia", "u_lower", "u_upper")))
 
 
 #: The paper's follower ("Each follower ... has identical parameters").

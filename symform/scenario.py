@@ -10,8 +10,9 @@ and unknown keys are errors (never silently ignored).
 from __future__ import annotations
 
 import math
+import re
 import sys
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -75,7 +76,7 @@ class SimSettings:
         return int(round(self.horizon / self.dt))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Scenario:
     """A complete study: what to simulate and how (see module docstring).
 
@@ -123,6 +124,21 @@ class Scenario:
         if len(set(names)) != len(names):
             p.add("protocols", "distinct names", names)
         p.raise_if_any(ScenarioError)
+
+    def __eq__(self, other) -> bool:
+        # field by field: theta0 / omega0 are arrays, which the generated __eq__ cannot compare
+        if not isinstance(other, Scenario):
+            return NotImplemented
+        for f in fields(self):
+            a, b = getattr(self, f.name), getattr(other, f.name)
+            if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+                if not np.array_equal(a, b):
+                    return False
+            elif a != b:
+                return False
+        return True
+
+    __hash__ = None
 
     @property
     def n(self) -> int:
@@ -217,6 +233,30 @@ def _unknown(table: dict, allowed: set, where: str, p: ProblemList) -> None:
             p.add(f"{where}{k}", "one of the keys " + ", ".join(sorted(allowed)), f"unknown key {k!r}")
 
 
+_NESTED_HEADER = re.compile(r"^invalid .* \(\d+ problems?\):$")
+
+
+def _absorb(p: ProblemList, exc: Exception, prefix: str) -> None:
+    """Add the problems of a nested validation error to ``p``, each named by its place in the file.
+
+    A :class:`~symform.errors.ProblemList` message (a header line, then ``  - item`` lines)
+    contributes one problem per item; any other message contributes itself. ``prefix``
+    (``"gains."``, ``"drones.3."``, ``"graph: "``) is put before items not already carrying it.
+    """
+    lines = str(exc).splitlines()
+    items: list[str] = []
+    if len(lines) > 1 and _NESTED_HEADER.match(lines[0]):
+        for line in lines[1:]:
+            if line.startswith("  - "):
+                items.append(line[4:])
+            elif items:
+                items[-1] += "\n" + line
+    if not items:
+        items = [str(exc)]
+    for m in items:
+        p.note(m if m.startswith(prefix.rstrip(": ")) else prefix + m)
+
+
 def _table(doc: dict, key: str, p: ProblemList) -> dict:
     v = doc.get(key, {})
     if not isinstance(v, dict):
@@ -257,7 +297,12 @@ def load(path: str | Path) -> Scenario:
     if not path.is_file():
         raise ScenarioError(f"scenario file {path}: expected an existing TOML file or one of the built-in "
                             f"names ({', '.join(BUILTIN)}), received a path that does not exist")
-    return loads(path.read_text(encoding="utf-8"), source=str(path))
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"scenario file {path}: expected UTF-8 TOML text, received undecodable bytes "
+                            f"({exc.reason} at byte {exc.start})") from None
+    return loads(text, source=str(path))
 
 
 def _from_doc(doc: dict, source: str) -> Scenario:
@@ -281,6 +326,14 @@ def _from_doc(doc: dict, source: str) -> Scenario:
     g = _table(doc, "graph", p)
     _unknown(g, _GRAPH, "graph.", p)
     topology = base.topology
+    gname = g.get("name", "from scenario file")
+    if not isinstance(gname, str):
+        p.add("graph.name", "a string", gname)
+        gname = "from scenario file"
+    gn = g.get("n")
+    if gn is not None and (isinstance(gn, bool) or not isinstance(gn, int) or gn < 1):
+        p.add("graph.n", "a positive integer (the number of followers)", gn)
+        gn = None
     try:
         if "edges" in g and ("adjacency" in g or "pinning" in g):
             p.add("graph", "either edges or adjacency + pinning", "both")
@@ -289,50 +342,75 @@ def _from_doc(doc: dict, source: str) -> Scenario:
             if not isinstance(edges, list):
                 p.add("graph.edges", "a list of [source, target] or [source, target, weight] (leader = 0)", edges)
             else:
-                topology = graph_mod.from_edges(edges, g.get("n"), name=g.get("name", "from scenario file"))
+                topology = graph_mod.from_edges(edges, gn, name=gname)
         elif "adjacency" in g or "pinning" in g:
             if "adjacency" not in g or "pinning" not in g:
                 p.add("graph", "both adjacency and pinning", sorted(k for k in ("adjacency", "pinning") if k in g))
             elif _check_numbers(g["adjacency"], "graph.adjacency", p, "an N x N array of numbers") and \
                     _check_numbers(g["pinning"], "graph.pinning", p, "N numbers"):
                 topology = Topology(np.array(g["adjacency"], dtype=float), np.array(g["pinning"], dtype=float),
-                                    name=g.get("name", "from scenario file"))
+                                    name=gname)
+                if gn is not None and gn != topology.n:
+                    p.add("graph.n", f"the size of graph.adjacency ({topology.n})", gn)
     except SymformError as exc:
-        p.note(str(exc))
+        _absorb(p, exc, "graph: ")
     n = topology.n
 
-    # drones
+    # drones: the shared [drone] and [gains] tables once, then each drone's overrides
     dtab = _table(doc, "drone", p)
     _unknown(dtab, _DRONE, "drone.", p)
-    over = _table(doc, "drones", p)
-    drones, gains = [], []
     gtab = _table(doc, "gains", p)
     _unknown(gtab, _GAINS, "gains.", p)
+    over = _table(doc, "drones", p)
     for key in over:
         if not (key.isdigit() and 1 <= int(key) <= n):
             p.add(f"drones.{key}", f"a drone number between 1 and {n}", key)
+
+    def numbers(tab: dict, keys: set, where: str) -> dict:
+        out = {}
+        for k, v in tab.items():
+            if k not in keys:
+                continue
+            hint = "a number" if k in ("mass", "arm") else "a number or 3 numbers [roll, pitch, yaw]"
+            if _check_numbers(v, f"{where}{k}", p, hint):
+                out[k] = v
+        return out
+
+    dp0 = {k: getattr(PAPER_DRONE, k) for k in _DRONE}
+    dp0.update(numbers(dtab, _DRONE, "drone."))
+    try:
+        drone0 = DroneParams(**dp0)
+    except SymformError as exc:
+        _absorb(p, exc, "drone.")
+        drone0, dp0 = PAPER_DRONE, {k: getattr(PAPER_DRONE, k) for k in _DRONE}
+    gp0 = dict(PAPER_GAINS.to_dict())
+    gp0.update(numbers(gtab, _GAINS, "gains."))
+    try:
+        gains0 = Gains(**gp0)
+    except SymformError as exc:
+        _absorb(p, exc, "gains.")
+        gains0, gp0 = PAPER_GAINS, dict(PAPER_GAINS.to_dict())
+    drones, gains = [], []
     for i in range(1, n + 1):
         o = over.get(str(i), {})
         if not isinstance(o, dict):
             p.add(f"drones.{i}", "a table", o)
             o = {}
         _unknown(o, _DRONE | _GAINS, f"drones.{i}.", p)
-        dp = {k: getattr(PAPER_DRONE, k) for k in _DRONE}
-        dp.update(dtab)
-        dp.update({k: v for k, v in o.items() if k in _DRONE})
-        try:
-            drones.append(DroneParams(**dp))
-        except SymformError as exc:
-            p.note(f"drone {i}: {exc}")
-            drones.append(PAPER_DRONE)
-        gp = dict(PAPER_GAINS.to_dict())
-        gp.update(gtab)
-        gp.update({k: v for k, v in o.items() if k in _GAINS})
-        try:
-            gains.append(Gains(**gp))
-        except SymformError as exc:
-            p.note(f"drone {i}: {exc}")
-            gains.append(PAPER_GAINS)
+        od, og = numbers(o, _DRONE, f"drones.{i}."), numbers(o, _GAINS, f"drones.{i}.")
+        drone, gain = drone0, gains0
+        if od:
+            try:
+                drone = DroneParams(**{**dp0, **od})
+            except SymformError as exc:
+                _absorb(p, exc, f"drones.{i}.")
+        if og:
+            try:
+                gain = Gains(**{**gp0, **og})
+            except SymformError as exc:
+                _absorb(p, exc, f"drones.{i}.")
+        drones.append(drone)
+        gains.append(gain)
 
     # expressions
     leader, disturbance = base.leader, base.disturbance
@@ -344,7 +422,7 @@ def _from_doc(doc: dict, source: str) -> Scenario:
         try:
             obj = cls(**vals)
         except SymformError as exc:
-            p.note(str(exc))
+            _absorb(p, exc, f"{key}.")
             obj = default
         if key == "leader":
             leader = obj
@@ -360,33 +438,38 @@ def _from_doc(doc: dict, source: str) -> Scenario:
         vals.update({k: v for k, v in dfd.items() if k in _DIFF})
         diff = DifferentiatorConfig(**vals)
     except SymformError as exc:
-        p.note(str(exc))
+        _absorb(p, exc, "differentiator.")
     lt = _table(doc, "law", p)
     _unknown(lt, _LAW, "law.", p)
     law = base.law
     try:
         law = LawConfig(**{k: v for k, v in lt.items() if k in _LAW})
     except SymformError as exc:
-        p.note(str(exc))
+        _absorb(p, exc, "law.")
 
     # protocols
     custom = _table(doc, "custom_protocols", p)
     known = dict(PROTOCOLS)
+    broken = set()  # custom protocols already reported: not "unknown" as well
     for cname, spec in custom.items():
         if not isinstance(spec, dict):
             p.add(f"custom_protocols.{cname}", "a table with observer and antisat", spec)
+            broken.add(cname)
             continue
         _unknown(spec, _CUSTOM, f"custom_protocols.{cname}.", p)
         try:
             known[cname] = LawConfig(cname, observer=spec.get("observer", True), antisat=spec.get("antisat", True))
         except SymformError as exc:
-            p.note(f"custom_protocols.{cname}: {exc}")
+            _absorb(p, exc, f"custom_protocols.{cname}.")
+            broken.add(cname)
     names = doc.get("protocols", list(PROTOCOLS) if not custom else list(PROTOCOLS) + list(custom))
     protocols = []
     if not (isinstance(names, list) and all(isinstance(s, str) for s in names)):
         p.add("protocols", "a list of protocol names", names)
         names = []
     for s in names:
+        if s in broken:
+            continue
         if s not in known:
             p.add("protocols", "names among " + ", ".join(known), f"unknown protocol {s!r}")
         else:
@@ -432,7 +515,7 @@ def _from_doc(doc: dict, source: str) -> Scenario:
         try:
             sim = SimSettings(**{k: v for k, v in st.items() if k in _SIM})
         except SymformError as exc:
-            p.note(str(exc))
+            _absorb(p, exc, "simulation.")
 
     p.raise_if_any(ScenarioError)
     try:
@@ -474,6 +557,11 @@ def _toml_value(v: Any) -> str:
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 
+def _toml_key(k: str) -> str:
+    """A TOML key: bare when it may be, quoted otherwise (``[custom_protocols."no aux"]``)."""
+    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else _toml_value(k)
+
+
 def _compact(v):
     """A 3-vector with equal entries as one number."""
     arr = np.asarray(v, dtype=float)
@@ -502,7 +590,9 @@ def dumps(sc: Scenario) -> str:
     custom = [c for c in sc.protocols if c.name not in PROTOCOLS
               or (PROTOCOLS[c.name].observer, PROTOCOLS[c.name].antisat) != (c.observer, c.antisat)]
     topo = sc.topology
-    table("graph", [("n", topo.n), ("edges", [[s, t, w] if w != 1.0 else [s, t] for s, t, w in topo.edges])],
+    graph_items = [("name", topo.name)] if isinstance(topo.name, str) else []
+    graph_items += [("n", topo.n), ("edges", [[s, t, w] if w != 1.0 else [s, t] for s, t, w in topo.edges])]
+    table("graph", graph_items,
           "edges: [source, target(, weight)]; information flows source -> target; the leader is 0")
     d0, g0 = sc.drones[0], sc.gains[0]
     table("drone", [("inertia", d0.inertia.tolist()), ("u_lower", d0.u_lower.tolist()),
@@ -530,7 +620,7 @@ def dumps(sc: Scenario) -> str:
     table("law", [("omega_dot", sc.law.omega_dot), ("ido_observer_input", sc.law.ido_observer_input),
                   ("observer_init", sc.law.observer_init)])
     for c in custom:
-        table(f"custom_protocols.{c.name}", [("observer", c.observer), ("antisat", c.antisat)])
+        table(f"custom_protocols.{_toml_key(c.name)}", [("observer", c.observer), ("antisat", c.antisat)])
 
     def init(v):
         v = np.asarray(v)
