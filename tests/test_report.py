@@ -23,7 +23,7 @@ def _strip_wall(doc):
 def quick(tmp_path_factory):
     sc = scenario.paper().with_sim(horizon=0.03)
     out = tmp_path_factory.mktemp("report")
-    files = report.build(sc, out, progress=None)
+    files = report.build(sc, out, progress=None, verify_points=1000)
     return sc, files
 
 
@@ -47,7 +47,7 @@ def test_markdown_has_the_papers_tables_and_states_our_choices(quick):
     sc, files = quick
     md = files.markdown.read_text()
     for heading in ("Table 1", "Table 2", "Table 3", "Interpretation choices", "Step-size check",
-                    "Metric definitions", "Realisable"):
+                    "Metric definitions", "Realisable", "Derivation audit", "The Lyapunov argument"):
         assert heading in md
     assert "the paper does not print its graph" in md and "our choice" in md.lower()
     assert "| SIDO |" in md and "Drone 2: Roll Error" in md and "Drone 4: Yaw Error" in md
@@ -57,9 +57,16 @@ def test_markdown_has_the_papers_tables_and_states_our_choices(quick):
         assert f.exists() and f.stat().st_size > 10_000 and f.name in md
 
 
+def test_verification_json_is_written_with_the_report(quick):
+    sc, files = quick
+    rows = json.loads((files.directory / "verification.json").read_text())
+    e = [r for r in rows if r["name"] == "E_omega_closed_loop" and r["mode"] == "SIDO/exact"]
+    assert e and e[0]["exact"] == "fails" and "xi_theta_roll" in e[0]["residual"]
+
+
 def test_regenerating_gives_the_same_bytes(quick, tmp_path):
     sc, files = quick
-    again = report.build(sc, tmp_path, progress=None)
+    again = report.build(sc, tmp_path, progress=None, verify=False)
     for a, b in zip(files.figures, again.figures):
         assert a.read_bytes() == b.read_bytes(), a.name
     assert _strip_wall(json.loads(files.metrics.read_text())) == _strip_wall(json.loads(again.metrics.read_text()))

@@ -75,7 +75,8 @@ def _metrics_doc(runs: dict[str, Run]) -> dict:
 
 
 def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None] | None = print,
-          realisable: bool = True, step_check_runs: bool = True) -> ReportFiles:
+          realisable: bool = True, step_check_runs: bool = True, verify: bool = True,
+          verify_points: int = 2000) -> ReportFiles:
     """Run the study and write the report.
 
     Parameters
@@ -87,6 +88,8 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
         Receives one line per stage.
     realisable, step_check_runs : bool
         Also run the ``estimated`` mode / the half-step check (both on by default).
+    verify : bool
+        Run the derivation audit (:mod:`symform.verify.audit`) and write ``verification.json``.
     """
     say = progress or (lambda s: None)
     out = Path(out)
@@ -105,6 +108,14 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
         say("[3/3] Omega_id' mode 'estimated' (realisable)")
         real = run_protocols(scenario, omega_dot="estimated", progress=say)
     checks = step_check(main, fine) if fine else []
+    audit = None
+    if verify:
+        from ..verify import audit as audit_mod
+
+        say(f"derivation audit ({verify_points} random points per claim)")
+        traj = main["SIDO"].result if "SIDO" in main else None
+        audit = audit_mod.run(scenario, n=verify_points, trajectory=traj, progress=say)
+        audit.write(out / "verification.json")
 
     say("writing figures")
     tables = [d for d in paperdata.TABLE_DRONES if d <= scenario.n] or [1]
@@ -133,14 +144,14 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
             "rows": [c.__dict__ | {"ok": c.ok} for c in checks],
         }
     metrics_path = _write(out / "metrics.json", json.dumps(doc, indent=1, sort_keys=False) + "\n")
-    md = _markdown(scenario, main, fine, real, checks, figs, time.perf_counter() - t_start)
+    md = _markdown(scenario, main, fine, real, checks, figs, time.perf_counter() - t_start, audit)
     md_path = _write(out / "report.md", md)
     say(f"wrote {md_path} and {metrics_path} in {time.perf_counter() - t_start:.0f} s")
     return ReportFiles(out, md_path, metrics_path, figs)
 
 
 # ---------------------------------------------------------------------- markdown
-def _markdown(sc: Scenario, main, fine, real, checks, figs, wall) -> str:
+def _markdown(sc: Scenario, main, fine, real, checks, figs, wall, audit=None) -> str:
     L: list[str] = []
     add = L.append
     names = list(main)
@@ -164,6 +175,9 @@ def _markdown(sc: Scenario, main, fine, real, checks, figs, wall) -> str:
     add("")
     for line in _summary(sc, main, fine, real, checks, tables, paper_cmp):
         add(f"- {line}")
+    if audit is not None:
+        for line in _audit_summary(audit):
+            add(f"- {line}")
     add("")
 
     # ---------------------------------------------------------------- scenario
@@ -372,6 +386,12 @@ def _markdown(sc: Scenario, main, fine, real, checks, figs, wall) -> str:
                 f"{', '.join(fmt(v) for v in m.u_cmd_max)} |")
     add("")
 
+    # ---------------------------------------------------------------- audit
+    if audit is not None:
+        from .audit_md import section
+
+        L += section(audit)
+
     # ---------------------------------------------------------------- figures
     add("## Figures")
     add("")
@@ -413,6 +433,36 @@ def _markdown(sc: Scenario, main, fine, real, checks, figs, wall) -> str:
     add("```")
     add("")
     return "\n".join(L)
+
+
+def _audit_summary(audit) -> list[str]:
+    """One line per paper claim that fails somewhere, and the certificate."""
+    from .audit_md import TITLES
+
+    out = []
+    paper_rows = [v for v in audit.verdicts if v.paper and v.name in TITLES]
+    fails = {}
+    holds = set()
+    for v in paper_rows:
+        if v.exact == "fails" or v.numeric == "fails":
+            fails.setdefault(v.name, []).append(v.mode)
+        else:
+            holds.add(v.name)
+    always = [TITLES[n] for n in TITLES if n in holds and n not in fails]
+    if always:
+        out.append("**Derivation audit** — hold in every mode checked: " + "; ".join(always) + ".")
+    for name, modes in fails.items():
+        out.append(f"**The paper's “{TITLES[name]}” fails** in {len(modes)} of "
+                   f"{sum(1 for v in paper_rows if v.name == name)} modes checked ({', '.join(modes[:4])}"
+                   f"{', …' if len(modes) > 4 else ''}); the corrected statement is given in the audit.")
+    cert = audit.certificate
+    if cert is not None:
+        out.append(f"Lyapunov: V̇ ≤ −αV + γ is **certified** (exact LDLᵀ proof) for this scenario with α = "
+                   f"{float(cert.alpha):.6g} (paper: {cert.alpha_paper:g}) once γ includes the observer error D̃ and "
+                   f"the extra condition P_Θ(K_Ω − ½) > c² holds; the paper's γ and conditions do not suffice."
+                   if cert.conditions_ok else
+                   "Lyapunov: **no certificate** V̇ ≤ −αV + γ exists for this scenario's gains.")
+    return out
 
 
 def _init(v) -> str:
