@@ -55,6 +55,8 @@ def test_markdown_has_the_papers_tables_and_states_our_choices(quick):
     assert "2.50e-05" in md and "paper 28.7" in md
     for f in files.figures:
         assert f.exists() and f.stat().st_size > 10_000 and f.name in md
+    html = (files.directory / "report.html").read_text()
+    assert "<table>" in html and "<img" in html and "Derivation audit" in html
 
 
 def test_verification_json_is_written_with_the_report(quick):

@@ -146,7 +146,10 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
     metrics_path = _write(out / "metrics.json", json.dumps(doc, indent=1, sort_keys=False) + "\n")
     md = _markdown(scenario, main, fine, real, checks, figs, time.perf_counter() - t_start, audit)
     md_path = _write(out / "report.md", md)
-    say(f"wrote {md_path} and {metrics_path} in {time.perf_counter() - t_start:.0f} s")
+    from .html import write_html
+
+    html_path = write_html(md_path)
+    say(f"wrote {md_path}, {html_path.name} and {metrics_path.name} in {time.perf_counter() - t_start:.0f} s")
     return ReportFiles(out, md_path, metrics_path, figs)
 
 
