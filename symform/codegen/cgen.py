@@ -1,0 +1,657 @@
+"""C code of the discrete controller: generation, build folder, compilation, ctypes loader.
+
+:func:`generate` writes a self-contained folder (see :data:`FILES`): the CasADi-generated
+kernel (post-processed, below), the hand-written C API around it, an example ``main.c``, a
+Makefile, a README, the generation inputs and a recorded input file with the Python
+reference's outputs. :func:`compile_library` builds it with the strict flags and
+:class:`CController` loads the result through ctypes with the same interface as
+:class:`~symform.codegen.discrete.DiscreteController`.
+
+Post-processing of CasADi's C (each step is checked by a strict compile in the tests):
+
+* every parameter of every function is marked used (``(void)p;``), so ``-Wextra -Werror``
+  accepts the generated helpers;
+* single precision: CasADi's ``casadi_real=float`` keeps double literals and ``sin``-style
+  calls (TRAPS.md); literals get an ``f`` suffix and math calls their ``f`` variants, and the
+  float build adds ``-Wdouble-promotion -Wfloat-conversion`` so any double left is an error.
+
+Everything written is a function of the :class:`~symform.codegen.discrete.ControllerSpec`
+and the recording alone (no time stamps, no paths): regenerating gives the same bytes.
+"""
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import re
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import casadi as ca
+import numpy as np
+
+from .. import __version__
+from ..errors import ParameterError, SymformError
+from . import templates
+from .discrete import (FAULTS, MESSAGE, ControllerInput, ControllerSpec, ControllerState, DiscreteController,
+                       Message, Slot, StepOutput)
+
+__all__ = ["STRICT_FLAGS", "OPT_FLAGS", "FLOAT_FLAGS", "FILES", "GeneratedFolder", "CodegenError",
+           "generate", "compiler", "compile_flags", "compile_library", "CController", "write_recording",
+           "read_outputs", "struct_sizes", "memory_report", "MemoryReport"]
+
+#: The strict warning set every generated file must pass (tests compile with it).
+STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
+#: Optimisation flags of the Makefile and the tests (never -ffast-math).
+OPT_FLAGS = ("-O2", "-ffp-contract=off")
+#: Added in single precision: any implicit double left in the code is an error.
+FLOAT_FLAGS = ("-Wdouble-promotion", "-Wfloat-conversion")
+
+#: Tolerances of ``make check`` (replay of the recorded inputs against the Python reference).
+#: Double: the same operations in the same order (no contraction) -- round-off of a few ulps
+#: of the largest intermediate (|K E| terms up to ~1e2 against torques of ~1e-2 N m).
+#: Float: the state is integrated in binary32 along the replay; see tests/test_codegen.py.
+CHECK_TOL = {"double": (1e-9, 1e-12), "float": (2e-3, 2e-6)}
+
+FILES = ("{p}.h", "{p}.c", "{p}_kernel.h", "{p}_kernel.c", "main.c", "Makefile", "README.md",
+         "controller.json", "example_input.txt", "example_output.txt")
+
+_MATH = ("sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh", "asinh", "acosh",
+         "atanh", "exp", "expm1", "log", "log10", "log1p", "sqrt", "cbrt", "pow", "fabs", "fmin", "fmax",
+         "floor", "ceil", "fmod", "erf", "copysign", "hypot", "round", "trunc")
+_MATH_RE = re.compile(r"(?<![\w.])(" + "|".join(_MATH) + r")\s*\(")
+_FLOAT_LIT_RE = re.compile(r"(?<![\w.])((?:\d+\.\d*|\.\d+)(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)(?![\w.])")
+_FUNC_DEF_RE = re.compile(r"^(?!\s)(?!(?:if|for|while|switch|return)\b)[A-Za-z_][\w \*]*?\b(\w+)\(([^()]*)\)\s*\{\s*$")
+
+
+class CodegenError(SymformError, RuntimeError):
+    """A C compiler or tool failed on generated code (message includes its output)."""
+
+
+@dataclass(frozen=True)
+class GeneratedFolder:
+    """What :func:`generate` wrote.
+
+    Attributes
+    ----------
+    path : Path
+        The folder.
+    spec : ControllerSpec
+    files : tuple of Path
+        Every file written, in :data:`FILES` order.
+    work : dict
+        The kernel's work-array sizes from the generated header (``sz_arg``, ``sz_res``,
+        ``sz_iw``, ``sz_w``) and CasADi's Python-side ``sz_w()``, for the record.
+    """
+
+    path: Path
+    spec: ControllerSpec
+    files: tuple
+    work: dict
+
+    @property
+    def sources(self) -> tuple:
+        p = self.spec.prefix
+        return (self.path / f"{p}.c", self.path / f"{p}_kernel.c")
+
+    def file(self, pattern: str) -> Path:
+        return self.path / pattern.format(p=self.spec.prefix)
+
+
+# ---------------------------------------------------------------------- formatting
+def _lit(v: float, precision: str) -> str:
+    """A C literal of ``v`` in CasADi's format (``%.16e``), ``f``-suffixed in single precision."""
+    v = float(v)
+    if not np.isfinite(v):  # pragma: no cover - specs are validated finite
+        raise ParameterError(f"cannot write the non-finite constant {v!r} to C")
+    s = f"{v:.16e}"
+    return s + ("f" if precision == "float" else "")
+
+
+def render(template: str, values: dict) -> str:
+    """Replace ``@NAME@`` placeholders; an unknown or missing one is an error."""
+    def sub(m):
+        key = m.group(1)
+        if key not in values:
+            raise KeyError(f"template placeholder @{key}@ has no value")
+        return str(values[key])
+    out = re.sub(r"@([A-Z_0-9]+)@", sub, template)
+    return out
+
+
+# ---------------------------------------------------------------------- post-processing
+def _mark_parameters_used(code: str) -> str:
+    """Insert ``(void)name;`` after every function header line (``-Wunused-parameter``)."""
+    out = []
+    for line in code.splitlines():
+        out.append(line)
+        m = _FUNC_DEF_RE.match(line)
+        if not m:
+            continue
+        params = [p.strip() for p in m.group(2).split(",") if p.strip() and p.strip() != "void"]
+        names = [re.findall(r"(\w+)\s*(?:\[[^\]]*\])?$", p)[0] for p in params]
+        if names:
+            out.append("  " + " ".join(f"(void){n};" for n in names))
+    return "\n".join(out) + "\n"
+
+
+def _to_single_precision(code: str) -> str:
+    """Float literals and math calls to their single-precision forms, outside comments and
+    preprocessor lines."""
+    out = []
+    in_comment = False
+    for line in code.splitlines():
+        stripped = line.lstrip()
+        if in_comment or stripped.startswith(("/*", "*", "//", "#")):
+            in_comment = (in_comment or stripped.startswith("/*")) and "*/" not in line
+            # a preprocessor line may still hold a call (e.g. '#define x fabs(y)'): none in CasADi's output
+            out.append(line)
+            continue
+        line = _MATH_RE.sub(lambda m: m.group(1) + "f(", line)
+        line = _FLOAT_LIT_RE.sub(lambda m: m.group(1) + "f", line)
+        out.append(line)
+    return "\n".join(out) + "\n"
+
+
+_BANNER = ("/* {name} -- generated by symform {version} (CasADi {casadi}) from the law's symbolic\n"
+           " * expressions; do not edit. Post-processed: parameters marked used{single}. */\n")
+
+
+def _kernel_sources(ctrl: DiscreteController) -> tuple[str, str, dict]:
+    """The kernel's C source and header (post-processed) and its work sizes."""
+    spec = ctrl.spec
+    name = f"{spec.prefix}_kernel"
+    opts = {"casadi_real": "float" if spec.precision == "float" else "double", "casadi_int": "int",
+            "with_header": True, "with_export": False, "verbose": False}
+    cg = ca.CodeGenerator(name, opts)
+    cg.add(ctrl.kernel)
+    cg.add(ctrl.idle)
+    with tempfile.TemporaryDirectory() as tmp:
+        cg.generate(tmp + os.sep)
+        c_code = Path(tmp, name + ".c").read_text()
+        h_code = Path(tmp, name + ".h").read_text()
+    c_code = _mark_parameters_used(c_code)
+    if spec.precision == "float":
+        c_code = _to_single_precision(c_code)
+    single = "; literals and math calls in single precision" if spec.precision == "float" else ""
+    c_code = _BANNER.format(name=name + ".c", version=__version__, casadi=ca.__version__, single=single) + c_code
+    h_code = _BANNER.format(name=name + ".h", version=__version__, casadi=ca.__version__, single="") + h_code
+    work = {}
+    for fn in (ctrl.kernel.name(), ctrl.idle.name()):
+        sizes = {}
+        for key in ("ARG", "RES", "IW", "W"):
+            m = re.search(rf"#define {fn}_SZ_{key} (\d+)", h_code)
+            if not m:  # pragma: no cover - CasADi always writes these macros with with_header
+                raise CodegenError(f"the generated header has no {fn}_SZ_{key} macro")
+            sizes["sz_" + key.lower()] = int(m.group(1))
+        work[fn] = sizes
+    work[ctrl.kernel.name()]["python_sz_w"] = int(ctrl.kernel.sz_w())
+    return c_code, h_code, work
+
+
+# ---------------------------------------------------------------------- recordings
+def _input_row(inp: ControllerInput, m: int) -> list:
+    row = list(inp.theta) + list(inp.omega) + list(inp.theta0) + list(inp.dtheta0) + list(inp.ddtheta0)
+    row += [float(inp.leader_weight), float(inp.dt)]
+    slots = list(inp.slots) + [Slot.empty()] * (m - len(inp.slots))
+    for s in slots:
+        row += [1.0 if s.valid else 0.0, float(s.weight), float(s.message.fault), float(s.message.tick)]
+        row += list(s.message.vector)
+    return row
+
+
+def _output_row(out: StepOutput) -> list:
+    return [float(out.message.tick), float(out.fault)] + list(out.torque) + list(out.torque_cmd) \
+        + list(out.message.vector)
+
+
+def _fmt_rows(rows) -> str:
+    return "".join(" ".join(repr(float(v)) if np.isfinite(v) else ("nan" if np.isnan(v) else
+                                                                  ("inf" if v > 0 else "-inf"))
+                            for v in row) + "\n" for row in rows)
+
+
+def write_recording(ctrl: DiscreteController, inputs: Sequence[ControllerInput], folder: Path) -> tuple[Path, Path]:
+    """Write ``example_input.txt`` and the Python reference's ``example_output.txt``.
+
+    The reference starts from :meth:`DiscreteController.initial_state` and carries its state
+    along the rows, as ``main.c`` does.
+    """
+    m = ctrl.m
+    head_in = ("# recorded inputs, one step per line: theta[3] omega[3] theta0[3] dtheta0[3] ddtheta0[3] "
+               "leader_weight dt, then per slot (" + str(m) + "): valid weight msg.fault msg.tick "
+               "msg.theta[3] msg.omega[3] msg.accel[3]\n")
+    head_out = ("# Python reference outputs: tick fault torque[3] torque_cmd[3] msg.theta[3] msg.omega[3] "
+                "msg.accel[3]\n")
+    state = ctrl.initial_state()
+    rows_in, rows_out = [], []
+    for inp in inputs:
+        out = ctrl.step(state, inp)
+        state = out.state
+        rows_in.append(_input_row(inp, m))
+        rows_out.append(_output_row(out))
+    pin, pout = folder / "example_input.txt", folder / "example_output.txt"
+    pin.write_text(head_in + _fmt_rows(rows_in))
+    pout.write_text(head_out + _fmt_rows(rows_out))
+    return pin, pout
+
+
+def read_outputs(text: str) -> np.ndarray:
+    """Rows of an output file (``example_output.txt`` or ``main.c``'s output), shape (steps, 17)."""
+    rows = [[float(v) for v in line.split()] for line in text.splitlines() if line.strip() and not line.startswith("#")]
+    return np.array(rows, dtype=float).reshape(len(rows), -1)
+
+
+def _default_recording(spec: ControllerSpec, steps: int = 100) -> list:
+    """Inputs of one drone of the paper formation under the spec's options (Python SIL)."""
+    from .. import scenario
+    from . import sil
+
+    sc = scenario.paper()
+    indeg = np.count_nonzero(sc.topology.adjacency > 0, axis=1)
+    fits = [i for i in range(sc.n) if indeg[i] <= spec.max_in_degree]
+    drone = max(fits, key=lambda i: (indeg[i], i)) + 1
+    protocol = spec.law.name if spec.law.name in {c.name for c in sc.protocols} else "SIDO"
+    run = sil.run(sc, protocol, horizon=steps * spec.period, backend="python", record=drone,
+                  spec_changes={"period": spec.period, "discretisation": spec.discretisation,
+                                "neighbour_delay": spec.neighbour_delay, "dt_max": spec.dt_max})
+    return list(run.recording)
+
+
+# ---------------------------------------------------------------------- the folder
+def generate(spec: ControllerSpec, out: str | Path, *, recording: Sequence[ControllerInput] | None = None,
+             controller: DiscreteController | None = None) -> GeneratedFolder:
+    """Write the controller folder (see :data:`FILES`).
+
+    Parameters
+    ----------
+    spec : ControllerSpec
+    out : path
+        Folder to write (created; existing files of the same names are replaced).
+    recording : sequence of ControllerInput, optional
+        Inputs for ``example_input.txt``; default: 100 steps of one drone of the paper
+        formation in a Python software-in-the-loop run (the drone with the most in-neighbours
+        that fit the slots).
+    controller : DiscreteController, optional
+        The already built controller of ``spec`` (saves rebuilding it).
+
+    Returns
+    -------
+    GeneratedFolder
+    """
+    if not isinstance(spec, ControllerSpec):
+        raise ParameterError(f"spec: expected a ControllerSpec, received {type(spec).__name__}")
+    ctrl = controller if controller is not None else DiscreteController(spec)
+    if ctrl.spec != spec:
+        raise ParameterError("controller: expected the DiscreteController of this spec, received one of another spec")
+    folder = Path(out)
+    if folder.exists() and not folder.is_dir():
+        raise ParameterError(f"out: expected a folder, received the existing file {folder}")
+    folder.mkdir(parents=True, exist_ok=True)
+    p = spec.prefix
+    kc, kh, work = _kernel_sources(ctrl)
+    values = _values(ctrl, work)
+    files = {
+        f"{p}.h": render(templates.HEADER, values),
+        f"{p}.c": render(templates.SOURCE, values),
+        f"{p}_kernel.h": kh,
+        f"{p}_kernel.c": kc,
+        "main.c": render(templates.MAIN, values),
+        "Makefile": render(templates.MAKEFILE, values),
+        "README.md": render(templates.README, values),
+        "controller.json": json.dumps(_manifest(ctrl, work), indent=1, sort_keys=True) + "\n",
+    }
+    for name, text in files.items():
+        (folder / name).write_text(text)
+    inputs = list(recording) if recording is not None else _default_recording(spec)
+    write_recording(ctrl, inputs, folder)
+    paths = tuple(folder / f.format(p=p) for f in FILES)
+    return GeneratedFolder(folder, spec, paths, work)
+
+
+def _values(ctrl: DiscreteController, work: dict) -> dict:
+    spec = ctrl.spec
+    p, prec = spec.prefix, spec.precision
+    up = p.upper()
+    single = prec == "float"
+    lit = lambda v: _lit(v, prec)  # noqa: E731
+    offsets = []
+    for f in ctrl.state:
+        s = ctrl.state.slice(f.name)
+        offsets.append(f"#define {up}_X_{f.name.upper()} {s.start}   /* {f.doc}, {f.unit or '-'} */")
+    faults = [f"#define {up}_FAULT_{k} {v}u   /* {doc} */" for k, (v, doc) in FAULTS.items()]
+    cfg = spec.law
+    fmt3 = lambda v: ", ".join(f"{x:g}" for x in v)  # noqa: E731
+    rtol, atol = CHECK_TOL[prec]
+    flags = " ".join(STRICT_FLAGS + OPT_FLAGS + (FLOAT_FLAGS if single else ()))
+    sizes = struct_sizes(ctrl)
+    table = "| bit | name | meaning |\n|---|---|---|\n" + "\n".join(
+        f"| {v} | `{up}_FAULT_{k}` | {doc} |" for k, (v, doc) in FAULTS.items())
+    gain = float(np.max(np.array(spec.gains.k_theta) * np.array(spec.gains.k_omega) * spec.drone.inertia))
+    note = ("Single precision: every literal and math call of the kernel is binary32 "
+            "(`sinf`, `powf`, ... and `f`-suffixed constants; the build adds `-Wdouble-promotion "
+            "-Wfloat-conversion`), and the attitude, rates and internal states are stored in binary32. "
+            f"An attitude near 0.2 rad is then resolved to 1.2e-8 rad; through the loop gain "
+            f"K_Theta K_Omega J = {gain:.4g} N m/rad that is a torque granularity of about "
+            f"{gain * 1.2e-8:.1g} N m, against the double build.") \
+        if single else "Double precision throughout."
+    disc = spec.discretisation
+    kmax = max(max(spec.gains.k_theta), max(spec.gains.k_omega))
+    kw = work[f"{p}_kernel"]
+    real_b = 4 if single else 8
+    local_reals = (6 + 10 * spec.max_in_degree + 9 + 4 + max(ctrl.nx, 1) + 3 + 3 + 9 + 9
+                   + max(kw["sz_w"], 1))
+    local_bytes = local_reals * real_b + 8 * (kw["sz_arg"] + kw["sz_res"]) + 4 * max(kw["sz_iw"], 1)
+    return {
+        "P": p, "UP": up, "REAL": "float" if single else "double", "IS_FLOAT": "1" if single else "0",
+        "M": spec.max_in_degree, "NX": ctrl.nx, "PERIOD": lit(spec.period), "DT_MAX": lit(spec.dt_max),
+        "PERIOD_S": f"{spec.period:g}", "DT_MAX_S": f"{spec.dt_max:g}", "RATE": f"{1.0 / spec.period:g}",
+        "X_OFFSETS": "\n".join(offsets), "FAULT_MACROS": "\n".join(faults),
+        "LOWER": ", ".join(lit(v) for v in spec.drone.u_lower),
+        "UPPER": ", ".join(lit(v) for v in spec.drone.u_upper),
+        "SAFE": ", ".join(lit(v) for v in spec.safe_torque),
+        "LOWER_TXT": fmt3(spec.drone.u_lower), "UPPER_TXT": fmt3(spec.drone.u_upper),
+        "SAFE_TXT": fmt3(spec.safe_torque),
+        "FABS": "fabsf" if single else "fabs", "REAL_MAX": "FLT_MAX" if single else "DBL_MAX",
+        "ZERO": lit(0.0), "ONE": lit(1.0),
+        "SYMFORM_VERSION": __version__, "CASADI_VERSION": ca.__version__,
+        "PROTOCOL": cfg.name, "LAW": cfg.describe(), "PRECISION": prec,
+        "CFLAGS": flags, "CHECK_RTOL": f"{rtol:g}", "CHECK_ATOL": f"{atol:g}",
+        "DISCRETISATION": f"auxiliary system {disc.aux}, differentiator {disc.differentiator}"
+                          + (f" ({disc.newton_iterations} Newton iterations)" if disc.differentiator == "implicit" else "")
+                          + "; Z_Omega, D^, eta forward Euler",
+        "DELAY": spec.neighbour_delay,
+        "X_FIELDS": ", ".join(f"`{f.name}` ({f.unit or '-'})" for f in ctrl.state),
+        "FAULT_TABLE": table, "PRECISION_NOTE": note,
+        "STATE_BYTES": sizes["state"], "INPUT_BYTES": sizes["input"], "OUTPUT_BYTES": sizes["output"],
+        "KMAX": f"{kmax:g}", "TLIMIT_MS": f"{2e3 / kmax:.3g}",
+        "LOCAL_BYTES": f"{local_bytes} (LP64)",
+    }
+
+
+def _manifest(ctrl: DiscreteController, work: dict) -> dict:
+    spec = ctrl.spec
+    return {
+        "format": "symform-codegen", "version": 1, "symform_version": __version__,
+        "casadi_version": ca.__version__, "spec": spec.to_dict(),
+        "state": ctrl.state.to_dict(), "message": MESSAGE.to_dict(),
+        "faults": {k: {"bit": v, "meaning": doc} for k, (v, doc) in FAULTS.items()},
+        "kernel": {"inputs": list(ctrl.kernel.name_in()), "outputs": list(ctrl.kernel.name_out()),
+                   "instructions": int(ctrl.kernel.n_instructions()), "work": work},
+        "struct_bytes_lp64": struct_sizes(ctrl),
+    }
+
+
+def struct_sizes(ctrl: DiscreteController) -> dict:
+    """Struct sizes on an LP64 ABI (as ctypes lays them out; checked against C in the tests)."""
+    t = _ctypes_types(ctrl.spec, ctrl.nx)
+    return {k: ctypes.sizeof(v) for k, v in t.items()}
+
+
+# ---------------------------------------------------------------------- compiling
+def compiler() -> str | None:
+    """The C compiler to use: ``$CC``, else gcc, else cc; ``None`` when there is none."""
+    for cand in (os.environ.get("CC"), "gcc", "cc"):
+        if cand and shutil.which(cand):
+            return cand
+    return None
+
+
+def compile_flags(precision: str) -> list:
+    """The flags of the Makefile for ``precision``."""
+    return list(STRICT_FLAGS + OPT_FLAGS + (FLOAT_FLAGS if precision == "float" else ()))
+
+
+def _run(cmd: list, cwd=None) -> subprocess.CompletedProcess:
+    r = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise CodegenError(f"command failed ({r.returncode}): {' '.join(map(str, cmd))}\n{r.stdout}{r.stderr}")
+    return r
+
+
+def compile_library(folder: GeneratedFolder, build_dir: str | Path, *, cc: str | None = None,
+                    extra_flags: Sequence[str] = ()) -> Path:
+    """Compile the controller with the strict flags into ``build_dir/lib<prefix>.so`` (``-fPIC``).
+
+    Raises
+    ------
+    CodegenError
+        When no compiler exists or a compile fails (with the compiler's output).
+    """
+    cc = cc or compiler()
+    if cc is None:
+        raise CodegenError("no C compiler found (set $CC, or install gcc)")
+    build = Path(build_dir)
+    build.mkdir(parents=True, exist_ok=True)
+    flags = compile_flags(folder.spec.precision) + ["-fPIC"] + list(extra_flags)
+    objs = []
+    for src in folder.sources:
+        obj = build / (src.stem + ".o")
+        _run([cc, *flags, "-I", str(folder.path), "-c", str(src), "-o", str(obj)])
+        objs.append(obj)
+    lib = build / f"lib{folder.spec.prefix}.so"
+    _run([cc, "-shared", "-o", str(lib), *map(str, objs), "-lm"])
+    return lib
+
+
+# ---------------------------------------------------------------------- ctypes
+def _ctypes_types(spec: ControllerSpec, nx: int) -> dict:
+    real = ctypes.c_float if spec.precision == "float" else ctypes.c_double
+    r3 = real * 3
+
+    class CMessage(ctypes.Structure):
+        _fields_ = [("theta", r3), ("omega", r3), ("accel", r3), ("tick", ctypes.c_uint32),
+                    ("fault", ctypes.c_uint32)]
+
+    class CSlot(ctypes.Structure):
+        _fields_ = [("msg", CMessage), ("weight", real), ("valid", ctypes.c_int32)]
+
+    class CInput(ctypes.Structure):
+        _fields_ = [("theta", r3), ("omega", r3), ("theta0", r3), ("dtheta0", r3), ("ddtheta0", r3),
+                    ("leader_weight", real), ("dt", real), ("nbr", CSlot * spec.max_in_degree)]
+
+    class COutput(ctypes.Structure):
+        _fields_ = [("torque", r3), ("torque_cmd", r3), ("msg", CMessage), ("fault", ctypes.c_uint32)]
+
+    class CState(ctypes.Structure):
+        _fields_ = [("x", real * max(nx, 1)), ("tick", ctypes.c_uint32), ("started", ctypes.c_uint32),
+                    ("faults", ctypes.c_uint32)]
+
+    return {"state": CState, "input": CInput, "output": COutput, "message": CMessage, "slot": CSlot}
+
+
+class CController:
+    """The compiled controller through ctypes, with :class:`DiscreteController`'s interface.
+
+    Parameters
+    ----------
+    library : path
+        A shared library built by :func:`compile_library`.
+    spec : ControllerSpec
+        The spec it was generated from.
+    nx : int
+        Internal state size (``DiscreteController(spec).nx``).
+
+    The struct layouts are checked against the library's ``<prefix>_sizeof`` on load. All
+    arrays are fixed-size ctypes objects owned by this object (no allocation in C).
+    """
+
+    _SIZEOF = {"state": 0, "input": 1, "output": 2, "message": 3, "slot": 4}
+
+    def __init__(self, library: str | Path, spec: ControllerSpec, nx: int):
+        self.spec = spec
+        self.nx = int(nx)
+        self.lib = ctypes.CDLL(str(library))
+        t = _ctypes_types(spec, self.nx)
+        self.types = t
+        p = spec.prefix
+        self._step = getattr(self.lib, f"{p}_step")
+        self._step.argtypes = [ctypes.POINTER(t["state"]), ctypes.POINTER(t["input"]), ctypes.POINTER(t["output"])]
+        self._step.restype = ctypes.c_uint32
+        self._init = getattr(self.lib, f"{p}_init")
+        self._init.argtypes = [ctypes.POINTER(t["state"])]
+        self._init.restype = None
+        real = ctypes.c_float if spec.precision == "float" else ctypes.c_double
+        self._idle = getattr(self.lib, f"{p}_idle_message")
+        self._idle.argtypes = [ctypes.POINTER(real), ctypes.POINTER(real), ctypes.c_uint32,
+                               ctypes.POINTER(t["message"])]
+        self._idle.restype = ctypes.c_uint32
+        sizeof = getattr(self.lib, f"{p}_sizeof")
+        sizeof.argtypes = [ctypes.c_int]
+        sizeof.restype = ctypes.c_size_t
+        for name, which in self._SIZEOF.items():
+            c_size, py_size = sizeof(which), ctypes.sizeof(t[name])
+            if c_size != py_size:
+                raise CodegenError(f"{p}_{name}: the library's struct has {c_size} bytes, the ctypes mirror "
+                                   f"{py_size}: library and spec do not match")
+        self.real = real
+        self._cs, self._ci, self._co = t["state"](), t["input"](), t["output"]()
+
+    @property
+    def m(self) -> int:
+        return self.spec.max_in_degree
+
+    # ----------------------------------------------------------------- conversions
+    def initial_state(self) -> ControllerState:
+        self._init(ctypes.byref(self._cs))
+        return self._from_cstate(self._cs)
+
+    def _to_cstate(self, s: ControllerState):
+        cs = self._cs
+        cs.x[:self.nx] = [float(v) for v in s.x]
+        cs.tick, cs.started, cs.faults = int(s.tick) % 2**32, int(bool(s.started)), int(s.faults)
+        return cs
+
+    def _from_cstate(self, cs) -> ControllerState:
+        return ControllerState(np.array(cs.x[:self.nx], dtype=float), int(cs.tick), bool(cs.started), int(cs.faults))
+
+    def _fill_input(self, inp: ControllerInput):
+        ci = self._ci
+        for name in ("theta", "omega", "theta0", "dtheta0", "ddtheta0"):
+            getattr(ci, name)[:] = [float(v) for v in getattr(inp, name)]
+        ci.leader_weight = float(inp.leader_weight)
+        ci.dt = float(inp.dt)
+        if len(inp.slots) > self.m:
+            raise ParameterError(f"slots: expected at most max_in_degree = {self.m} slots, received {len(inp.slots)}")
+        slots = list(inp.slots) + [Slot.empty()] * (self.m - len(inp.slots))
+        for k, s in enumerate(slots):
+            cs = ci.nbr[k]
+            cs.valid = 1 if s.valid else 0
+            cs.weight = float(s.weight)
+            cs.msg.theta[:] = [float(v) for v in s.message.theta]
+            cs.msg.omega[:] = [float(v) for v in s.message.omega]
+            cs.msg.accel[:] = [float(v) for v in s.message.accel]
+            cs.msg.tick = int(s.message.tick) % 2**32
+            cs.msg.fault = int(s.message.fault) % 2**32
+        return ci
+
+    @staticmethod
+    def _from_cmessage(cm) -> Message:
+        return Message(np.array(cm.theta[:]), np.array(cm.omega[:]), np.array(cm.accel[:]), int(cm.tick), int(cm.fault))
+
+    # ----------------------------------------------------------------- the interface
+    def step(self, state: ControllerState, inp: ControllerInput) -> StepOutput:
+        """One compiled step (see :meth:`DiscreteController.step`)."""
+        cs = self._to_cstate(state)
+        ci = self._fill_input(inp)
+        co = self._co
+        fault = self._step(ctypes.byref(cs), ctypes.byref(ci), ctypes.byref(co))
+        return StepOutput(np.array(co.torque[:]), np.array(co.torque_cmd[:]), self._from_cmessage(co.msg),
+                          int(fault), self._from_cstate(cs))
+
+    def idle_message(self, theta, omega, tick: int = 0) -> Message:
+        r3 = self.real * 3
+        th, om = r3(*[float(v) for v in theta]), r3(*[float(v) for v in omega])
+        msg = self.types["message"]()
+        self._idle(th, om, int(tick) % 2**32, ctypes.byref(msg))
+        return self._from_cmessage(msg)
+
+    def step_raw(self, cstate, cinput, coutput) -> int:
+        """The C call on caller-owned ctypes structs (no conversion)."""
+        return int(self._step(ctypes.byref(cstate), ctypes.byref(cinput), ctypes.byref(coutput)))
+
+
+# ---------------------------------------------------------------------- memory
+@dataclass(frozen=True)
+class MemoryReport:
+    """Code size and memory of a compiled controller (from the compiler, not estimated).
+
+    Attributes
+    ----------
+    text, data, bss : int
+        Bytes of code + read-only data, initialised and zero-initialised mutable data, summed
+        over the controller's objects (``size``; -1 when binutils' ``size`` is missing).
+    frames : dict
+        Stack frame of every function, bytes (``-fstack-usage``); all must be ``static``.
+    stack : dict
+        Worst-case stack of each API function: its frame plus the deepest chain of calls
+        into the controller's own functions (``-fcallgraph-info``); library calls (libm) are
+        leaves of unknown frame and are not included.
+    external : tuple
+        The library functions called (the leaves).
+    """
+
+    text: int
+    data: int
+    bss: int
+    frames: dict
+    stack: dict
+    external: tuple
+
+
+def memory_report(folder: GeneratedFolder, build_dir: str | Path, *, cc: str | None = None,
+                  opt: str = "-O2") -> MemoryReport:
+    """Compile with ``-fstack-usage -fcallgraph-info=su`` and measure sizes and stack.
+
+    Raises
+    ------
+    CodegenError
+        On a compile failure, a dynamic (unbounded) stack frame, or recursion.
+    """
+    cc = cc or compiler()
+    if cc is None:
+        raise CodegenError("no C compiler found (set $CC, or install gcc)")
+    build = Path(build_dir)
+    build.mkdir(parents=True, exist_ok=True)
+    flags = [f for f in compile_flags(folder.spec.precision) if not f.startswith("-O")] + [opt]
+    frames, kinds, edges, objs = {}, {}, {}, []
+    for src in folder.sources:
+        obj = build / (src.stem + ".o")
+        _run([cc, *flags, "-fstack-usage", "-fcallgraph-info=su", "-I", str(folder.path), "-c", str(src),
+              "-o", str(obj)], cwd=build)
+        objs.append(obj)
+        for line in (build / (src.stem + ".su")).read_text().splitlines():
+            loc, size, kind = line.rsplit("\t", 2)
+            name = loc.rsplit(":", 1)[-1]
+            frames[name], kinds[name] = int(size), kind
+        for m in re.finditer(r'edge: \{ sourcename: "(\w+)" targetname: "(\w+)"', (build / (src.stem + ".ci")).read_text()):
+            edges.setdefault(m.group(1), set()).add(m.group(2))
+    dynamic = [f for f, k in kinds.items() if k != "static"]
+    if dynamic:
+        raise CodegenError(f"functions with a dynamic stack frame: {', '.join(dynamic)}")
+    external = sorted({t for ts in edges.values() for t in ts if t not in frames})
+
+    def worst(f, path):
+        if f in path:
+            raise CodegenError("recursion in the generated code: " + " -> ".join(path + (f,)))
+        if f not in frames:
+            return 0
+        return frames[f] + max([worst(t, path + (f,)) for t in edges.get(f, ())] + [0])
+
+    p = folder.spec.prefix
+    roots = [f"{p}_step", f"{p}_idle_message", f"{p}_init"]
+    stack = {r: worst(r, ()) for r in roots}
+    for f in frames:                   # every function, so that any cycle is found
+        worst(f, ())
+    text = data = bss = -1
+    if shutil.which("size"):
+        text = data = bss = 0
+        out = _run(["size", *map(str, objs)]).stdout.splitlines()[1:]
+        for line in out:
+            t, d, b = (int(v) for v in line.split()[:3])
+            text, data, bss = text + t, data + d, bss + b
+    return MemoryReport(text, data, bss, frames, stack, tuple(external))

@@ -1,0 +1,87 @@
+"""The ``symform codegen`` subcommand (wired into :mod:`symform.cli` by :func:`register`).
+
+    symform codegen --out DIR [--scenario paper|FILE.toml] [--protocol SIDO] [--drone 1]
+                    [--precision double|float] [--max-in-degree M] [--period 0.001]
+                    [--dt-max S] [--prefix NAME] [--aux euler|implicit]
+                    [--differentiator euler|implicit] [--neighbour-delay rate|accel|hold]
+                    [--check]
+
+Writes the controller folder of one follower of the scenario (its gains, inertia and
+bounds); ``--check`` also builds it with ``make`` and replays the recorded inputs against
+the Python reference (``make check``).
+"""
+from __future__ import annotations
+
+import argparse
+import subprocess
+from pathlib import Path
+
+from ..errors import SymformError
+
+__all__ = ["register", "run_codegen"]
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Add the ``codegen`` subcommand to an ``argparse`` subparsers object; returns its parser."""
+    from .discrete import AUX_SCHEMES, DIFFERENTIATOR_SCHEMES, NEIGHBOUR_DELAY, PRECISIONS
+
+    c = subparsers.add_parser("codegen", help="generate the embedded C controller of one drone",
+                              description="Write a self-contained folder with the discrete controller of one "
+                                          "follower as C (API, kernel, example main.c, Makefile, README).")
+    c.add_argument("--out", required=True, help="output folder")
+    c.add_argument("--scenario", default="paper", help="built-in name or TOML file (default: paper)")
+    c.add_argument("--protocol", default="SIDO", help="protocol of the scenario (default: SIDO)")
+    c.add_argument("--drone", type=int, default=1, help="follower whose parameters and inputs are used (default: 1)")
+    c.add_argument("--precision", choices=list(PRECISIONS), default="double")
+    c.add_argument("--max-in-degree", type=int, help="neighbour slots (default: the graph's largest in-degree)")
+    c.add_argument("--period", type=float, default=1e-3, help="sampling period in s (default: 0.001)")
+    c.add_argument("--dt-max", type=float, help="largest accepted period in s (default: 2 x period)")
+    c.add_argument("--prefix", default="symform_ctrl", help="C symbol prefix (default: symform_ctrl)")
+    c.add_argument("--aux", choices=list(AUX_SCHEMES), default="euler", help="auxiliary-system update")
+    c.add_argument("--differentiator", choices=list(DIFFERENTIATOR_SCHEMES), default="implicit",
+                   help="differentiator update")
+    c.add_argument("--neighbour-delay", choices=list(NEIGHBOUR_DELAY), default="rate",
+                   help="compensation of the one-period-old neighbour data")
+    c.add_argument("--check", action="store_true", help="also run `make check` in the folder")
+    c.set_defaults(func=run_codegen)
+    return c
+
+
+def run_codegen(args) -> int:
+    """Handler of ``symform codegen`` (raises :class:`~symform.errors.SymformError` on bad input)."""
+    from .. import scenario as scn
+    from . import cgen, sil
+    from .discrete import Discretisation, spec_from_scenario
+
+    sc = scn.load(args.scenario)
+    changes = {"precision": args.precision, "period": args.period, "prefix": args.prefix,
+               "discretisation": Discretisation(aux=args.aux, differentiator=args.differentiator),
+               "neighbour_delay": args.neighbour_delay}
+    if args.max_in_degree is not None:
+        changes["max_in_degree"] = args.max_in_degree
+    if args.dt_max is not None:
+        changes["dt_max"] = args.dt_max
+    spec = spec_from_scenario(sc, args.protocol, args.drone, **changes)
+    indeg = len(sc.topology.in_neighbours(args.drone - 1))
+    if indeg > spec.max_in_degree:
+        raise SymformError(f"--max-in-degree: drone {args.drone} has {indeg} in-neighbours, expected at least "
+                           f"{indeg} slots, received {spec.max_in_degree}")
+    steps = 100
+    # the recording: the formation with the scenario's slot counts (other drones may need more
+    # slots than this one); the recorded drone's slots are padded to max_in_degree
+    sil_changes = {k: v for k, v in changes.items() if k != "max_in_degree"}
+    run = sil.run(sc, args.protocol, horizon=steps * spec.period, backend="python", record=args.drone,
+                  spec_changes=sil_changes)
+    folder = cgen.generate(spec, Path(args.out), recording=run.recording)
+    print(f"wrote {len(folder.files)} files to {folder.path}: " + ", ".join(p.name for p in folder.files),
+          flush=True)
+    if args.check:
+        cc = cgen.compiler()
+        if cc is None:
+            raise SymformError("--check: no C compiler found (set $CC, or install gcc)")
+        for target in ([f"CC={cc}"], [f"CC={cc}", "check"]):
+            r = subprocess.run(["make", "-s", *target], cwd=folder.path, capture_output=True, text=True)
+            if r.returncode != 0:
+                raise SymformError(f"make {' '.join(target)} failed in {folder.path}:\n{r.stdout}{r.stderr}")
+        print(r.stdout.strip(), flush=True)
+    return 0

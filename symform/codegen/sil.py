@@ -1,0 +1,338 @@
+"""Software-in-the-loop: a scenario's formation with every torque from a sampled controller.
+
+Each follower runs its :class:`~symform.codegen.discrete.DiscreteController` (``backend=
+"python"``, the CasADi reference) or the compiled C of the same controller (``backend="c"``,
+through :class:`~symform.codegen.cgen.CController`) once per period T; the torques are held
+(zero-order hold) while the plant -- the model's dynamics with the scenario's disturbance,
+:func:`symform.model.angular_acceleration` -- is integrated by RK4 with ``substeps`` steps per
+period (default 10: 1e-4 s at 1 kHz). Messages travel as the C API defines them: drone *i*
+uses at sample k the messages its in-neighbours produced at sample k - 1 (at k = 0 their
+idle messages).
+
+The result is a :class:`~symform.simulate.SimulationResult` in the continuous formation's
+layouts, and its metrics are computed by :func:`symform.metrics.compute` with the same
+per-step accumulator as the continuous simulation (every plant step), so the two are
+compared definition for definition. The tracking and consistency errors and the true
+disturbance are taken from the formation's own signal expressions, not written again.
+"""
+from __future__ import annotations
+
+import tempfile
+import time as _time
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .. import __version__, metrics as metrics_mod, model
+from ..errors import ParameterError
+from ..simulate import SimulationResult
+from .discrete import ControllerInput, DiscreteController, Slot, spec_from_scenario
+
+__all__ = ["SILRun", "run", "BACKENDS"]
+
+BACKENDS = {"python": "the CasADi reference step (DiscreteController)",
+            "c": "the generated C, compiled and loaded through ctypes (CController)"}
+
+
+@dataclass(frozen=True, eq=False)
+class SILRun:
+    """One software-in-the-loop run.
+
+    Attributes
+    ----------
+    result : SimulationResult
+        Samples every ``sample_every`` periods; aggregates over every plant step.
+    metrics : Metrics
+    torque : ndarray, shape (periods, N, 3)
+        Applied torque of every period, N m.
+    torque_cmd : ndarray, shape (periods, N, 3)
+        Commanded torque of every period, N m.
+    faults : ndarray, shape (periods, N)
+        Fault bits of every step (0 = healthy).
+    recording : tuple of ControllerInput
+        The inputs of drone ``record`` at every period (empty without ``record``).
+    specs : tuple of ControllerSpec
+        The controller of each drone.
+    backend : str
+    """
+
+    result: SimulationResult
+    metrics: metrics_mod.Metrics
+    torque: np.ndarray
+    torque_cmd: np.ndarray
+    faults: np.ndarray
+    recording: tuple
+    specs: tuple
+    backend: str
+
+
+def _plant_period(formation, scenario, substeps: int, period: float) -> ca.Function:
+    """``(x[6N], u[3N], u_cmd[3N], d_hat[3N], agg, t) -> (x_next, agg_next)`` over one period.
+
+    RK4 with ``substeps`` steps of the model's dynamics under held torques, and the metrics
+    accumulator folded over every step (at each step's start, as the continuous simulation).
+    """
+    n = formation.n
+    lay, slay = formation.layout, formation.signal_layout
+    J = np.array([d.inertia for d in formation.drones])                      # (N, 3)
+    dist = scenario.disturbance.function()
+    # tracking and consistency errors and the true disturbance, from the formation's signals
+    xs = ca.MX.sym("x", lay.size)
+    ts = ca.MX.sym("t")
+    sig_all = formation.rhs(xs, ts)[1]
+    idx = {name: lay.indices(name) for name in ("theta", "omega")}
+    keep = {name: slay.indices(name).ravel() for name in ("track_err", "consistency", "d")}
+    # expanded to SX: only the operations these three signals need remain
+    sig_fn = ca.Function("sil_signals", [xs, ts], [sig_all[keep[k].tolist()] for k in keep]).expand()
+    acc = metrics_mod.accumulator(formation)
+
+    X = ca.SX.sym("x", 6 * n)
+    U = ca.SX.sym("u", 3 * n)
+    UC = ca.SX.sym("u_cmd", 3 * n)
+    DH = ca.SX.sym("d_hat", 3 * n)
+    nagg = metrics_mod.AGG_BLOCK.size * n
+    A = ca.SX.sym("agg", nagg)
+    t0 = ca.SX.sym("t")
+    h = period / substeps
+
+    def split(x):
+        th = [x[6 * i:6 * i + 3] for i in range(n)]
+        om = [x[6 * i + 3:6 * i + 6] for i in range(n)]
+        return th, om
+
+    def f(x, t):
+        th, om = split(x)
+        out = []
+        for i in range(n):
+            d = dist(th[i], om[i], t)
+            out += [om[i], model.angular_acceleration(om[i], U[3 * i:3 * i + 3], d, ca.DM(J[i]))]
+        return ca.vertcat(*out)
+
+    def full_state(x):
+        th, om = split(x)
+        z = ca.SX.zeros(lay.size)
+        for i in range(n):
+            z[idx["theta"][i].tolist()] = th[i]
+            z[idx["omega"][i].tolist()] = om[i]
+        return z
+
+    x, agg = X, A
+    for j in range(substeps):
+        t = t0 + j * h
+        track, cons, d = sig_fn(full_state(x), t)
+        s = ca.SX.zeros(slay.size)
+        s[keep["track_err"].tolist()] = track
+        s[keep["consistency"].tolist()] = cons
+        s[keep["d"].tolist()] = d
+        s[slay.indices("u_cmd").ravel().tolist()] = UC
+        s[slay.indices("d_hat").ravel().tolist()] = DH
+        agg = acc(agg, s, t)
+        k1 = f(x, t)
+        k2 = f(x + (h / 2) * k1, t + h / 2)
+        k3 = f(x + (h / 2) * k2, t + h / 2)
+        k4 = f(x + h * k3, t + h)
+        x = x + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("plant_period", [X, U, UC, DH, A, t0], [x, agg],
+                       ["x", "u", "u_cmd", "d_hat", "agg", "t"], ["x_next", "agg_next"])
+
+
+def _controllers(specs, backend: str, build_dir):
+    """One controller object per drone (shared per distinct spec) and the Python references."""
+    refs, ctrls = {}, []
+    for s in specs:
+        if s not in refs:
+            refs[s] = DiscreteController(s)
+    if backend == "python":
+        return [refs[s] for s in specs], [refs[s] for s in specs]
+    from . import cgen
+
+    built = {}
+    for k, s in enumerate(specs):
+        if s not in built:
+            folder = cgen.generate(s, Path(build_dir) / f"ctrl{len(built)}", recording=[], controller=refs[s])
+            lib = cgen.compile_library(folder, Path(build_dir) / f"build{len(built)}")
+            built[s] = cgen.CController(lib, s, refs[s].nx)
+        ctrls.append(built[s])
+    return ctrls, [refs[s] for s in specs]
+
+
+def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backend: str = "python",
+        substeps: int = 10, sample_every: int = 10, record: int | None = None,
+        spec_changes: dict | None = None, build_dir: str | Path | None = None,
+        window_start: float | None = None) -> SILRun:
+    """Simulate ``scenario``'s formation with sampled controllers (see module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    protocol : str
+        A protocol of the scenario; its ``omega_dot`` becomes ``"estimated"`` (what the
+        messages carry).
+    horizon : float, optional
+        Seconds (a whole number of periods); default the scenario's horizon.
+    backend : str
+        One of :data:`BACKENDS`.
+    substeps : int
+        RK4 steps of the plant per controller period.
+    sample_every : int
+        Periods per stored sample.
+    record : int, optional
+        Drone (1-based) whose inputs are kept in :attr:`SILRun.recording`.
+    spec_changes : dict, optional
+        Fields of :class:`~symform.codegen.discrete.ControllerSpec` for every drone
+        (``period``, ``precision``, ``discretisation``...).
+    build_dir : path, optional
+        Where the C backend generates and compiles (default: a temporary folder).
+    window_start : float, optional
+        Steady-state window of the metrics (default: the scenario's, else half the horizon).
+    """
+    if backend not in BACKENDS:
+        raise ParameterError(f"backend: expected one of {', '.join(map(repr, BACKENDS))}, received {backend!r}")
+    for name, v in (("substeps", substeps), ("sample_every", sample_every)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+            raise ParameterError(f"{name}: expected a positive integer, received {v!r}")
+    n = scenario.n
+    if record is not None and (isinstance(record, bool) or not isinstance(record, (int, np.integer))
+                               or not 1 <= record <= n):
+        raise ParameterError(f"record: expected a drone number between 1 and {n}, received {record!r}")
+    changes = dict(spec_changes or {})
+    specs = tuple(spec_from_scenario(scenario, protocol, i + 1, **changes) for i in range(n))
+    period = specs[0].period
+    if any(s.period != period for s in specs):  # pragma: no cover - spec_changes apply to all
+        raise ParameterError("every drone must have the same period")
+    horizon = float(scenario.sim.horizon if horizon is None else horizon)
+    periods = int(round(horizon / period))
+    if periods < 1 or abs(periods * period - horizon) > 1e-9 * max(1.0, horizon):
+        raise ParameterError(f"horizon: expected a whole number of periods of {period:g} s, received {horizon!r}")
+    if periods % sample_every:
+        raise ParameterError(f"sample_every: expected a divisor of the number of periods ({periods}), "
+                             f"received {sample_every}")
+    topo = scenario.topology
+    nbrs = [topo.in_neighbours(i) for i in range(n)]
+    for i in range(n):
+        if len(nbrs[i]) > specs[i].max_in_degree:
+            raise ParameterError(f"max_in_degree: drone {i + 1} has {len(nbrs[i])} in-neighbours, expected "
+                                 f"at most {specs[i].max_in_degree} slots")
+
+    formation = scenario.formation(protocol, omega_dot=specs[0].law.omega_dot)
+    plant = _plant_period(formation, scenario, substeps, period)
+    leader = scenario.leader.function()
+    lay, slay = formation.layout, formation.signal_layout
+
+    tmp = None
+    if backend == "c" and build_dir is None:
+        tmp = tempfile.TemporaryDirectory(prefix="symform_sil_")
+        build_dir = tmp.name
+    wall = _time.perf_counter()
+    try:
+        ctrls, refs = _controllers(specs, backend, build_dir)
+        theta = np.array(scenario.theta0, dtype=float)
+        omega = np.array(scenario.omega0, dtype=float)
+        X = np.concatenate([np.concatenate([theta[i], omega[i]]) for i in range(n)])
+        states = [c.initial_state() for c in ctrls]
+        msgs = [ctrls[i].idle_message(theta[i], omega[i], 0) for i in range(n)]
+        A = metrics_mod.initial_aggregate(n)
+        torque = np.zeros((periods, n, 3))
+        torque_cmd = np.zeros((periods, n, 3))
+        faults = np.zeros((periods, n), dtype=np.int64)
+        xs, sigs, aggs = [], [], []
+        recording = []
+        dh_slice = [refs[i].state.slice("d_hat") if "d_hat" in refs[i].state else None for i in range(n)]
+        for k in range(periods):
+            t = k * period
+            th0, dth0, ddth0 = (np.array(v).ravel() for v in leader(t))
+            theta = X.reshape(n, 6)[:, :3]
+            omega = X.reshape(n, 6)[:, 3:]
+            inputs = []
+            for i in range(n):
+                slots = tuple(Slot(msgs[j], float(topo.adjacency[i, j]), True) for j in nbrs[i])
+                inputs.append(ControllerInput(theta[i], omega[i], period, slots, th0, dth0, ddth0,
+                                              float(topo.pinning[i])))
+            if record is not None:
+                recording.append(inputs[record - 1])
+            outs = [ctrls[i].step(states[i], inputs[i]) for i in range(n)]
+            d_hat = np.array([states[i].x[dh_slice[i]] if dh_slice[i] is not None else np.zeros(3)
+                              for i in range(n)])
+            if k % sample_every == 0:
+                xs.append(_pack_state(lay, X, states, refs))
+                sigs.append(_pack_signals(slay, formation, refs, states, inputs, outs, d_hat, X, t, th0, dth0))
+                A = metrics_mod.initial_aggregate(n)
+            for i in range(n):
+                torque[k, i] = outs[i].torque
+                torque_cmd[k, i] = outs[i].torque_cmd
+                faults[k, i] = outs[i].fault
+            states = [o.state for o in outs]
+            msgs = [o.message for o in outs]
+            Xn, A = plant(X, torque[k].ravel(), torque_cmd[k].ravel(), d_hat.ravel(), A, t)
+            X = np.array(Xn).ravel()
+            A = np.array(A).ravel()
+            if (k + 1) % sample_every == 0:
+                aggs.append(A.copy())
+            if not np.all(np.isfinite(X)):
+                break
+        t_end = len(aggs) * sample_every * period
+        # the final sample: state and signals at t_end (controller outputs of that sample)
+        th0, dth0, ddth0 = (np.array(v).ravel() for v in leader(t_end))
+        theta = X.reshape(n, 6)[:, :3]
+        omega = X.reshape(n, 6)[:, 3:]
+        inputs = [ControllerInput(theta[i], omega[i], period,
+                                  tuple(Slot(msgs[j], float(topo.adjacency[i, j]), True) for j in nbrs[i]),
+                                  th0, dth0, ddth0, float(topo.pinning[i])) for i in range(n)]
+        outs = [ctrls[i].step(states[i], inputs[i]) for i in range(n)]
+        d_hat = np.array([states[i].x[dh_slice[i]] if dh_slice[i] is not None else np.zeros(3) for i in range(n)])
+        xs = xs[:len(aggs)] + [_pack_state(lay, X, states, refs)]
+        sigs = sigs[:len(aggs)] + [_pack_signals(slay, formation, refs, states, inputs, outs, d_hat, X, t_end,
+                                                 th0, dth0)]
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    wall = _time.perf_counter() - wall
+    m_chunks = len(aggs)
+    meta = {"scenario": scenario.name, "protocol": protocol, "method": f"sil-{backend}",
+            "dt": period / substeps, "horizon": t_end, "sample_every": sample_every * substeps,
+            "steps": m_chunks * sample_every * substeps, "controller_period": period, "substeps": substeps,
+            "backend": backend, "precision": specs[0].precision, "spec": specs[0].to_dict(),
+            "wall_time_s": wall, "symform_version": __version__, "casadi_version": ca.__version__,
+            "signals_not_from_backend": "e_theta, e_omega, omega_id, omega_id_dot, mu0, lambda0 are the "
+                                        "Python reference's at the sample, from the backend's state",
+            "u_lower": formation.bounds()[0].tolist(), "u_upper": formation.bounds()[1].tolist()}
+    result = SimulationResult(time=np.arange(m_chunks + 1) * sample_every * period, x=np.array(xs),
+                              signals=np.array(sigs), aggregates=np.array(aggs).reshape(m_chunks, -1),
+                              steps_per_chunk=np.full(m_chunks, sample_every * substeps),
+                              layout=lay, signal_layout=slay, meta=meta)
+    ws = window_start if window_start is not None else scenario.sim.window_start
+    if ws is not None and not ws < t_end:
+        ws = None
+    m = metrics_mod.compute(result, ws, scenario.sim.dtilde_threshold)
+    return SILRun(result, m, torque[:m_chunks * sample_every], torque_cmd[:m_chunks * sample_every],
+                  faults[:m_chunks * sample_every], tuple(recording), specs, backend)
+
+
+def _pack_state(lay, X, states, refs) -> np.ndarray:
+    n = len(states)
+    vals = {"theta": X.reshape(n, 6)[:, :3], "omega": X.reshape(n, 6)[:, 3:]}
+    for f in refs[0].state:
+        vals[f.name] = np.array([s.x[refs[i].state.slice(f.name)] for i, s in enumerate(states)])
+    return lay.pack(vals)
+
+
+def _pack_signals(slay, formation, refs, states, inputs, outs, d_hat, X, t, th0, dth0) -> np.ndarray:
+    n = len(states)
+    vals = {"u_cmd": np.array([o.torque_cmd for o in outs]), "u_sat": np.array([o.torque for o in outs]),
+            "d_hat": d_hat, "theta0": th0, "dtheta0": dth0, "loop_residual": np.zeros(1)}
+    diag = {name: np.full((n, 3), np.nan) for name in refs[0].SIGNAL_NAMES if name != "d_hat"}
+    for i in range(n):
+        args, fault = refs[i].kernel_args(states[i], inputs[i])
+        if fault == 0:
+            out = refs[i].signals(*args)
+            for name, v in zip(refs[i].signals.name_out(), out):
+                if name in diag:
+                    diag[name][i] = np.array(v).ravel()
+    vals.update(diag)
+    x_full = formation.layout.pack({"theta": X.reshape(n, 6)[:, :3], "omega": X.reshape(n, 6)[:, 3:]})
+    sig = np.array(formation.rhs(x_full, t)[1]).ravel()
+    for name in ("d", "track_err", "consistency"):
+        vals[name] = formation.signal_layout.get(sig, name)
+    return slay.pack(vals)
