@@ -15,9 +15,10 @@ import json
 import re
 import sys
 import time
+import warnings
 from pathlib import Path
 
-from .errors import SymformError
+from .errors import StabilityWarning, SymformError
 
 __all__ = ["main"]
 
@@ -129,9 +130,36 @@ EXTENSIONS = ("symform.verify.cli", "symform.codegen.cli")
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the ``symform`` command; returns the exit status (0, 2 for bad input, 130 when interrupted).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments after ``symform`` (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning(args.command, warnings.showwarning)
+        return _run(args, t0)
+
+
+def _show_warning(command: str, default):
+    """A ``warnings.showwarning`` printing symform's own warnings as one line, without a source line."""
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, StabilityWarning):
+            print(f"symform {command}: warning: {message}", file=sys.stderr, flush=True)
+        else:
+            default(message, category, filename, lineno, file, line)
+    return show
+
+
+def _run(args, t0: float) -> int:
     try:
         return int(args.func(args) or 0)
     except SymformError as exc:

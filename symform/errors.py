@@ -7,6 +7,8 @@ problem before raising (see :class:`ProblemList`).
 """
 from __future__ import annotations
 
+import numpy as np
+
 
 class SymformError(Exception):
     """Base class of every symform exception."""
@@ -47,6 +49,87 @@ class ResultFileError(SymformError, ValueError):
     """A saved result that cannot be read back."""
 
 
+class SymformTypeError(SymformError, TypeError):
+    """An argument of the wrong Python type, checked on its own rather than in a gathered list.
+
+    For example :func:`symform.scenario.loads` given bytes instead of text.
+    """
+
+
+class StabilityWarning(UserWarning):
+    """The fixed integration step is outside the explicit method's stability region.
+
+    Issued by :func:`symform.stability.check_scenario` (every :class:`~symform.scenario.Scenario`
+    checks itself on construction) with the step, the limit and the closed-loop mode that sets it.
+    """
+
+
+def real_array(value) -> tuple[np.ndarray | None, str]:
+    """``value`` as a float array, or ``(None, why)`` when it is not made of real numbers.
+
+    Stricter than ``np.array(value, dtype=float)``, which turns ``None`` into NaN, ``True``
+    into 1.0, accepts numeric strings (``"5"``) and raises ``OverflowError`` on huge integers
+    or ``ValueError`` on ragged lists. NaN and infinities are real numbers here: ranges are
+    the caller's check.
+
+    Parameters
+    ----------
+    value : object
+        A number, a (nested) sequence of numbers, or an array.
+
+    Returns
+    -------
+    array : numpy.ndarray of float or None
+        The values, any shape.
+    why : str
+        Empty, or (with ``None``) what was wrong, phrased to follow "expected ..., ".
+
+    Examples
+    --------
+    >>> real_array([1, 2])[0]
+    array([1., 2.])
+    >>> real_array([[1, 2], [3]])
+    (None, 'a regular (non-ragged) array')
+    """
+    if _has_bool(value):
+        return None, "not booleans"
+    if isinstance(value, (str, bytes)) or value is None:
+        return None, f"not {type(value).__name__}"
+    try:
+        raw = np.asarray(value)
+    except (TypeError, ValueError):      # ragged nesting
+        return None, "a regular (non-ragged) array"
+    if raw.dtype.kind == "O":            # mixed types, huge Python ints, None inside
+        flat = raw.ravel().tolist()
+        if any(isinstance(v, (list, tuple)) for v in flat):
+            return None, "a regular (non-ragged) array"
+        if any(isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) for v in flat):
+            return None, "numbers only"
+        try:
+            return np.array(flat, dtype=float).reshape(raw.shape), ""
+        except OverflowError:
+            return None, "numbers that fit in double precision"
+    if raw.dtype.kind not in "iuf":
+        return None, "numbers only" if raw.dtype.kind != "c" else "real numbers, not complex"
+    return raw.astype(float), ""
+
+
+def _has_bool(value) -> bool:
+    if isinstance(value, (bool, np.bool_)):
+        return True
+    if isinstance(value, (list, tuple)):
+        return any(_has_bool(v) for v in value)
+    return isinstance(value, np.ndarray) and value.dtype == bool
+
+
+def plain(value):
+    """A numpy scalar as the Python number it holds (``np.float64(nan)`` -> ``nan``) for messages."""
+    return value.item() if isinstance(value, np.generic) else value
+
+
+_MAX_SHOWN = 400  # longest repr of a received value quoted in a message
+
+
 class ProblemList:
     """Collect validation problems, then raise them together.
 
@@ -66,7 +149,10 @@ class ProblemList:
         self.items: list[str] = []
 
     def add(self, field: str, expected: str, received: object) -> None:
-        self.items.append(f"{field}: expected {expected}, received {received!r}")
+        shown = repr(plain(received))
+        if len(shown) > _MAX_SHOWN:   # a huge integer or a long array: the start says enough
+            shown = f"{shown[:_MAX_SHOWN - 100]}... ({len(shown)} characters)"
+        self.items.append(f"{field}: expected {expected}, received {shown}")
 
     def note(self, message: str) -> None:
         self.items.append(message)

@@ -20,7 +20,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from .errors import GraphError, ProblemList
+from .errors import GraphError, ProblemList, real_array
 
 __all__ = ["Topology", "from_edges", "chain", "ring", "star", "complete", "paper_default"]
 
@@ -45,8 +45,9 @@ class Topology:
     Raises
     ------
     GraphError
-        Listing every problem found: shapes, negative or non-finite weights, self-loops,
-        and followers the leader cannot reach (Assumption 4).
+        Listing every problem found: non-numeric (strings, booleans, ragged lists, complex) or
+        wrongly shaped matrices, negative or non-finite weights, self-loops, a name that is not
+        a string, and followers the leader cannot reach (Assumption 4).
     """
 
     adjacency: np.ndarray
@@ -57,30 +58,35 @@ class Topology:
 
     def __post_init__(self):
         problems = ProblemList("topology")
-        try:
-            A = np.array(self.adjacency, dtype=float)
-        except (TypeError, ValueError):
-            raise GraphError(f"invalid topology: adjacency must be a numeric N x N matrix, "
-                             f"received {self.adjacency!r}") from None
-        try:
-            b = np.array(self.pinning, dtype=float)
-        except (TypeError, ValueError):
-            raise GraphError(f"invalid topology: pinning must be a numeric vector of length N, "
-                             f"received {self.pinning!r}") from None
-        if A.ndim != 2 or A.shape[0] != A.shape[1]:
-            raise GraphError(f"invalid topology: adjacency must be a square N x N matrix, "
-                             f"received shape {A.shape}")
+        A, why_a = real_array(self.adjacency)
+        b, why_b = real_array(self.pinning)
+        if A is None:
+            problems.add("adjacency", f"a numeric N x N matrix of weights a_ij >= 0, {why_a}", self.adjacency)
+        elif A.ndim != 2 or A.shape[0] != A.shape[1]:
+            problems.note(f"adjacency: expected a square N x N matrix (one row per follower), "
+                          f"received shape {A.shape}")
+            A = None
+        elif A.shape[0] == 0:
+            problems.note("adjacency: expected at least one follower, received a 0 x 0 adjacency")
+            A = None
+        if b is None:
+            problems.add("pinning", f"a numeric vector of N weights b_i0 >= 0, {why_b}", self.pinning)
+        elif b.ndim != 1 or (A is not None and b.shape[0] != A.shape[0]):
+            length = f"length N = {A.shape[0]}" if A is not None else "length N"
+            problems.note(f"pinning: expected a vector of {length} (one b_i0 per follower), "
+                          f"received shape {b.shape}")
+            b = None
+        if not isinstance(self.name, str):
+            problems.add("name", "a string", self.name)
+        if A is None or b is None:
+            problems.raise_if_any(GraphError)
         n = A.shape[0]
-        if n == 0:
-            raise GraphError("invalid topology: expected at least one follower, received a 0 x 0 adjacency")
-        if b.ndim != 1 or b.shape[0] != n:
-            raise GraphError(f"invalid topology: pinning must have length N = {n} (one b_i0 per follower), "
-                             f"received shape {b.shape}")
-        for i, j in zip(*np.nonzero(~np.isfinite(A))):
+        off = ~np.eye(n, dtype=bool)      # diagonal entries are reported once, as self-loops, below
+        for i, j in zip(*np.nonzero(~np.isfinite(A) & off)):
             problems.add(f"a_{i + 1}{j + 1} (adjacency[{i}, {j}])", "a finite weight", A[i, j])
         for i in np.nonzero(~np.isfinite(b))[0]:
             problems.add(f"b_{i + 1}0 (pinning[{i}])", "a finite weight", b[i])
-        for i, j in zip(*np.nonzero(np.isfinite(A) & (A < 0))):
+        for i, j in zip(*np.nonzero(np.isfinite(A) & (A < 0) & off)):
             problems.add(f"a_{i + 1}{j + 1} (adjacency[{i}, {j}])", "a weight >= 0", A[i, j])
         for i in np.nonzero(np.isfinite(b) & (b < 0))[0]:
             problems.add(f"b_{i + 1}0 (pinning[{i}])", "a weight >= 0", b[i])
@@ -277,12 +283,33 @@ def from_edges(edges: Iterable[Sequence], n: int | None = None, *, name: str = "
     Parameters
     ----------
     edges : iterable of (int, int) or (int, int, float)
+        Weights are positive finite numbers (default 1.0); each edge appears once; no self-loops.
     n : int, optional
         Number of followers; defaults to the largest drone number mentioned.
+    name : str
+        A short description used in reports.
+
+    Returns
+    -------
+    Topology
+
+    Raises
+    ------
+    GraphError
+        Listing every bad edge (shape, drone numbers, weight, duplicate, self-loop), or what
+        :class:`Topology` finds (Assumption 4).
     """
     problems = ProblemList("edge list")
     parsed = []
+    if isinstance(edges, (str, bytes, dict)) or not hasattr(edges, "__iter__"):
+        raise GraphError(f"invalid edge list: expected an iterable of (source, target) or "
+                         f"(source, target, weight) edges, received {edges!r}")
+    if n is not None and (isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer))):
+        problems.add("n", "a positive integer (the number of followers) or None", n)
     for k, e in enumerate(edges):
+        if isinstance(e, (str, bytes, dict)):
+            problems.add(f"edge {k}", "(source, target) or (source, target, weight)", e)
+            continue
         try:
             seq = tuple(e)
         except TypeError:
@@ -295,25 +322,31 @@ def from_edges(edges: Iterable[Sequence], n: int | None = None, *, name: str = "
         w = seq[2] if len(seq) == 3 else 1.0
         ok = True
         for label, v, lo in (("source", s, 0), ("target", t, 1)):
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < lo:
                 problems.add(f"edge {k} {label}", f"an integer >= {lo} (leader = 0, drones from 1)", v)
                 ok = False
         try:
+            if isinstance(w, (bool, np.bool_, str, bytes)):
+                raise TypeError
             w = float(w)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             problems.add(f"edge {k} weight", "a positive finite number", w)
             ok = False
         else:
             if not (np.isfinite(w) and w > 0):  # a listed edge with weight 0 would silently vanish
                 problems.add(f"edge {k} weight", "a positive finite number", w)
                 ok = False
+        if ok and s == t:
+            problems.add(f"edge {k}", f"source != target (no self-loops: a_{t}{t} must be 0)", f"{s}→{t}")
+            ok = False
         if ok:
             parsed.append((int(s), int(t), w))
     problems.raise_if_any(GraphError)
     if n is None:
         n = max([max(s, t) for s, t, _ in parsed], default=0)
-    if not isinstance(n, (int, np.integer)) or n < 1:
+    if n < 1:
         raise GraphError(f"invalid edge list: expected at least one follower, received n = {n!r}")
+    n = int(n)
     A = np.zeros((n, n))
     b = np.zeros(n)
     seen = set()
@@ -332,24 +365,36 @@ def from_edges(edges: Iterable[Sequence], n: int | None = None, *, name: str = "
     return Topology(A, b, name=name)
 
 
+def _count(name: str, n, least: int = 1) -> int:
+    """Validate the size argument ``n`` of a factory."""
+    if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)) or n < least:
+        raise GraphError(f"invalid {name}: n: expected an integer >= {least} (the number of followers), "
+                         f"received {n!r}")
+    return int(n)
+
+
 def chain(n: int, weight: float = 1.0) -> Topology:
     """leader → 1 → 2 → … → n."""
+    n = _count("chain", n)
     return from_edges([(0, 1, weight)] + [(i, i + 1, weight) for i in range(1, n)], n, name=f"chain({n})")
 
 
 def ring(n: int, weight: float = 1.0, pinned: Sequence[int] = (1,)) -> Topology:
-    """Directed ring 1 → 2 → … → n → 1 with the leader pinned to ``pinned`` (1-based)."""
+    """Directed ring 1 → 2 → … → n → 1 with the leader pinned to ``pinned`` (1-based), n >= 2."""
+    n = _count("ring", n, least=2)
     edges = [(0, p, weight) for p in pinned] + [(i, i % n + 1, weight) for i in range(1, n + 1)]
     return from_edges(edges, n, name=f"ring({n})")
 
 
 def star(n: int, weight: float = 1.0) -> Topology:
     """Every follower pinned to the leader, no follower-to-follower links."""
+    n = _count("star", n)
     return from_edges([(0, i, weight) for i in range(1, n + 1)], n, name=f"star({n})")
 
 
 def complete(n: int, weight: float = 1.0, pinned: Sequence[int] = (1,)) -> Topology:
     """All-to-all follower links, the leader pinned to ``pinned`` (1-based)."""
+    n = _count("complete", n)
     edges = [(0, p, weight) for p in pinned]
     edges += [(j, i, weight) for i in range(1, n + 1) for j in range(1, n + 1) if i != j]
     return from_edges(edges, n, name=f"complete({n})")

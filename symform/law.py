@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 
 from . import model, observer
-from .errors import ParameterError, ProblemList
+from .errors import ParameterError, ProblemList, real_array
 from .layout import AXES, Block
 from .observer import DifferentiatorConfig
 
@@ -45,20 +45,15 @@ OBSERVER_INITS = ("consistent", "zero")
 
 
 def _gain3(name, value, p: ProblemList) -> tuple:
-    from .model import _has_bool
-
-    if _has_bool(value):
-        p.add(name, "a positive number or 3 positive numbers (diagonal), not booleans", value)
-        return (np.nan,) * 3
-    try:
-        v = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        p.add(name, "a positive number or 3 positive numbers (diagonal)", value)
+    hint = "a positive number or 3 positive numbers (diagonal)"
+    v, why = real_array(value)
+    if v is None:
+        p.add(name, f"{hint}, {why}", value)
         return (np.nan,) * 3
     if v.ndim == 0:
         v = np.full(3, float(v))
     if v.shape != (3,):
-        p.add(name, "a positive number or 3 positive numbers (diagonal)", value)
+        p.add(name, f"{hint}, shape (3,) or ()", value)
         return (np.nan,) * 3
     if not (np.all(np.isfinite(v)) and np.all(v > 0)):
         p.add(name, "positive finite diagonal entries", v.tolist())
@@ -142,6 +137,8 @@ class LawConfig:
         for name in ("observer", "antisat"):
             if not isinstance(getattr(self, name), bool):
                 p.add(name, "true or false", getattr(self, name))
+        if not (isinstance(self.name, str) and self.name.strip()):
+            p.add("name", "a non-empty protocol name (a string)", self.name)
         p.raise_if_any(ParameterError)
 
     def with_(self, **changes) -> "LawConfig":

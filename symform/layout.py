@@ -9,15 +9,22 @@ as ``theta[2].roll`` (drones numbered from 1), and reshapes flat arrays into
 """
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
 import numpy as np
 
+from .errors import ParameterError, ProblemList, real_array
+
 __all__ = ["AXES", "Block", "FormationLayout"]
 
 #: Component names of every 3-vector of the paper (roll, pitch, yaw).
 AXES: tuple[str, str, str] = ("roll", "pitch", "yaw")
+
+
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_COMPONENT = re.compile(r"[^.\[\]\s]+")
 
 
 def _component_names(size: int, components: Sequence[str] | None) -> tuple[str, ...]:
@@ -48,24 +55,60 @@ class Block:
     ----------
     fields : iterable of tuples
         ``(name, size)`` or ``(name, size, doc)`` or ``(name, size, doc, unit)`` or
-        ``(name, size, doc, unit, components)``.
+        ``(name, size, doc, unit, components)``. Names are identifiers, used once; sizes are
+        integers >= 1; components are distinct and contain no ``.``, ``[``, ``]`` or spaces, so
+        that every label (``name[drone].component``) names one entry.
+
+    Raises
+    ------
+    ParameterError
+        Listing every bad field.
     """
 
     def __init__(self, fields: Iterable[tuple]):
         out: list[Field] = []
         seen = set()
-        for spec in fields:
-            name, size = spec[0], int(spec[1])
+        p = ProblemList("block")
+        for k, spec in enumerate(fields):
+            if isinstance(spec, (str, bytes)) or not isinstance(spec, Sequence) or not 2 <= len(spec) <= 5:
+                p.add(f"field {k}", "(name, size[, doc[, unit[, components]]])", spec)
+                continue
+            name, size = spec[0], spec[1]
             doc = spec[2] if len(spec) > 2 else ""
             unit = spec[3] if len(spec) > 3 else ""
-            comps = _component_names(size, spec[4] if len(spec) > 4 else None)
+            if not (isinstance(name, str) and _NAME.fullmatch(name)):
+                p.add(f"field {k} name", "an identifier [A-Za-z_][A-Za-z0-9_]* (labels are name[drone].component)",
+                      name)
+                continue
             if name in seen:
-                raise ValueError(f"duplicate field {name!r} in block")
-            if size < 1 or len(comps) != size:
-                raise ValueError(f"field {name!r}: expected size >= 1 and {size} component names, "
-                                 f"received {len(comps)}")
+                p.note(f"field {name!r}: expected each name once, received a duplicate field {name!r}")
+                continue
             seen.add(name)
+            if isinstance(size, (bool, np.bool_)) or not isinstance(size, (int, np.integer)) or size < 1:
+                p.add(f"field {name!r}", "size >= 1 (an integer)", size)
+                continue
+            size = int(size)
+            for what, v in (("doc", doc), ("unit", unit)):
+                if not isinstance(v, str):
+                    p.add(f"field {name!r} {what}", "a string", v)
+            raw = spec[4] if len(spec) > 4 else None
+            if raw is not None and (isinstance(raw, str) or not isinstance(raw, Iterable)):
+                p.add(f"field {name!r} components", f"{size} component names", raw)
+                continue
+            comps = _component_names(size, None if raw is None else tuple(raw))
+            if len(comps) != size:
+                p.note(f"field {name!r}: expected {size} component names, received {len(comps)}")
+                continue
+            bad = [c for c in comps if not isinstance(c, str) or not _COMPONENT.fullmatch(c)]
+            if bad and not (size == 1 and comps == ("",)):
+                p.add(f"field {name!r} components", "names without '.', '[', ']' or spaces "
+                      "('' only for a size-1 field)", bad)
+                continue
+            if len(set(comps)) != size:
+                p.add(f"field {name!r} components", "distinct names", list(comps))
+                continue
             out.append(Field(name, size, comps, doc, unit))
+        p.raise_if_any(ParameterError)
         self.fields: tuple[Field, ...] = tuple(out)
         self._offset = {}
         k = 0
@@ -132,10 +175,28 @@ class FormationLayout:
     n : int
         Number of drones.
     shared : Block, optional
-        Formation-level fields placed after the N blocks.
+        Formation-level fields placed after the N blocks; names distinct from ``block``'s.
+
+    Raises
+    ------
+    ParameterError
+        When ``block`` or ``shared`` is not a :class:`Block`, ``n`` is not an integer >= 1, or
+        a shared name repeats a per-drone one.
     """
 
     def __init__(self, block: Block, n: int, shared: Block | None = None):
+        p = ProblemList("formation layout")
+        if not isinstance(block, Block):
+            p.add("block", "a Block", type(block).__name__)
+        if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)) or n < 1:
+            p.add("n", "an integer >= 1 (the number of drones)", n)
+        if shared is not None and not isinstance(shared, Block):
+            p.add("shared", "a Block or None", type(shared).__name__)
+        elif shared is not None and isinstance(block, Block):
+            both = sorted(set(block.names) & set(shared.names))
+            if both:
+                p.add("shared", "field names distinct from the per-drone ones", both)
+        p.raise_if_any(ParameterError)
         self.block = block
         self.n = int(n)
         self.shared = shared if shared is not None else Block([])
@@ -221,7 +282,10 @@ class FormationLayout:
         out = np.full(self.size, fill, dtype=float)
         for name, v in values.items():
             self._check_name(name)
-            v = np.asarray(v, dtype=float)
+            arr, why = real_array(v)
+            if arr is None:
+                raise ParameterError(f"field {name!r}: expected an array of numbers, {why}, received {v!r:.200}")
+            v = arr
             if name in self.block:
                 shape, where = (self.n, self.block.field(name).size), self.indices(name)
             else:

@@ -16,13 +16,14 @@ being written with ``+ - * /`` and :mod:`casadi` calls only, returns CasADi expr
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Sequence
 
 import casadi as ca
 import numpy as np
 
-from .errors import ParameterError, ProblemList
+from .errors import ParameterError, ProblemList, _has_bool, real_array  # noqa: F401 (_has_bool: kept importable)
 from .layout import AXES
 
 __all__ = [
@@ -31,27 +32,16 @@ __all__ = [
 ]
 
 
-def _has_bool(value) -> bool:
-    if isinstance(value, (bool, np.bool_)):
-        return True
-    if isinstance(value, (list, tuple)):
-        return any(_has_bool(v) for v in value)
-    return isinstance(value, np.ndarray) and value.dtype == bool
-
-
 def _vec3(name: str, value, problems: ProblemList, *, positive: bool = False) -> np.ndarray:
-    if _has_bool(value):
-        problems.add(name, "3 numbers (roll, pitch, yaw) or one number, not booleans", value)
-        return np.full(3, np.nan)
-    try:
-        v = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        problems.add(name, "3 numbers (roll, pitch, yaw) or one number", value)
+    hint = "3 numbers (roll, pitch, yaw) or one number"
+    v, why = real_array(value)
+    if v is None:
+        problems.add(name, f"{hint}, {why}", value)
         return np.full(3, np.nan)
     if v.ndim == 0:
         v = np.full(3, float(v))
     if v.shape != (3,):
-        problems.add(name, "3 numbers (roll, pitch, yaw) or one number", value)
+        problems.add(name, hint, value)
         return np.full(3, np.nan)
     if not np.all(np.isfinite(v)):
         problems.add(name, "finite numbers", v.tolist())
@@ -90,11 +80,21 @@ class DroneParams:
                 if not lo[k] < hi[k]:
                     p.add(f"u_lower/u_upper ({ax})", "lower < upper (a non-empty torque range)",
                           f"lower={lo[k]:g}, upper={hi[k]:g}")
+        scalars = {}
         for name in ("mass", "arm"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
-                p.add(name, "a positive finite number", v)
+            ok = (not isinstance(v, (bool, np.bool_)) and isinstance(v, (int, float, np.integer, np.floating)))
+            try:
+                ok = ok and math.isfinite(float(v)) and float(v) > 0
+            except OverflowError:
+                ok = False
+            if ok:
+                scalars[name] = float(v)
+            else:
+                p.add(name, f"a positive finite number ({'kg' if name == 'mass' else 'm'})", v)
         p.raise_if_any(ParameterError)
+        for name, v in scalars.items():
+            object.__setattr__(self, name, v)
         for name, v in (("inertia", J), ("u_lower", lo), ("u_upper", hi)):
             v.setflags(write=False)
             object.__setattr__(self, name, v)
@@ -162,7 +162,7 @@ class Disturbance:
     roll: str
     pitch: str
     yaw: str
-    _parsed: tuple = field(default=(), repr=False, compare=False)
+    _parsed: tuple = field(default=(), init=False, repr=False, compare=False)
 
     def __post_init__(self):
         from .expr import parse
@@ -213,7 +213,7 @@ class Leader:
     roll: str
     pitch: str
     yaw: str
-    _parsed: tuple = field(default=(), repr=False, compare=False)
+    _parsed: tuple = field(default=(), init=False, repr=False, compare=False)
 
     def __post_init__(self):
         from .expr import parse

@@ -44,7 +44,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .errors import ParameterError, ProblemList
+from .errors import ParameterError, ProblemList, real_array
 
 __all__ = ["sig", "DifferentiatorConfig", "PAPER_DIFFERENTIATOR", "levant_gains",
            "differentiator", "disturbance_observer"]
@@ -94,10 +94,9 @@ class DifferentiatorConfig:
             p.add("order", "an integer between 1 and 5", self.order)
             p.raise_if_any(ParameterError)
         n = int(self.order)
-        try:
-            rho = np.array(self.rho, dtype=float)
-        except (TypeError, ValueError):
-            p.add("rho", f"{n + 1} positive numbers (or an ({n + 1}, 3) array)", self.rho)
+        rho, why = real_array(self.rho)
+        if rho is None:
+            p.add("rho", f"{n + 1} positive numbers (or an ({n + 1}, 3) array), {why}", self.rho)
             p.raise_if_any(ParameterError)
         if rho.ndim == 1 and rho.shape == (n + 1,):
             rho = np.repeat(rho[:, None], 3, axis=1)

@@ -20,7 +20,7 @@ import numpy as np
 
 from . import graph as graph_mod
 from .closedloop import Formation
-from .errors import ProblemList, ScenarioError, SymformError
+from .errors import ProblemList, ScenarioError, SymformError, SymformTypeError, real_array
 from .graph import Topology
 from .law import PROTOCOLS, Gains, LawConfig, PAPER_GAINS
 from .layout import AXES
@@ -45,6 +45,11 @@ class SimSettings:
     ``method`` one of :data:`symform.simulate.METHODS`; ``window_start`` (s) start of the
     steady-state window of the metrics (``None``: half the horizon); ``dtilde_threshold``
     (rad/s²) of the observer's convergence time.
+
+    Every problem (types, ranges, the time grid of :func:`symform.simulate.check_time_grid`) is
+    gathered into one :class:`~symform.errors.ScenarioError`, each named ``simulation.<field>``.
+    ``dt`` and ``horizon`` are stored as floats. Whether ``dt`` suits the gains is the
+    scenario's check (:func:`symform.stability.check_scenario`), not this object's.
     """
 
     dt: float = 1e-4
@@ -56,20 +61,43 @@ class SimSettings:
 
     def __post_init__(self):
         p = ProblemList("simulation settings")
-        if self.method not in METHODS:
+        times = {}
+        for name in ("dt", "horizon"):
+            v = getattr(self, name)
+            try:
+                ok = (isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+                      and math.isfinite(float(v)) and float(v) > 0)
+            except OverflowError:
+                ok = False
+            if ok:
+                times[name] = float(v)
+                object.__setattr__(self, name, float(v))
+            else:
+                p.add(f"simulation.{name}", "a positive finite number of seconds", v)
+        every = self.sample_every
+        every_ok = (isinstance(every, (int, np.integer)) and not isinstance(every, (bool, np.bool_)) and every >= 1)
+        if not every_ok:
+            p.add("simulation.sample_every", "a positive integer (steps per stored sample)", every)
+        if not (isinstance(self.method, str) and self.method in METHODS):
             p.add("simulation.method", "one of " + ", ".join(map(repr, METHODS)), self.method)
-        if self.window_start is not None and not (
-                isinstance(self.window_start, (int, float)) and math.isfinite(self.window_start)
-                and 0 <= self.window_start < self.horizon):
-            p.add("simulation.window_start", f"a time in [0, horizon = {self.horizon}) s", self.window_start)
-        if not (isinstance(self.dtilde_threshold, (int, float)) and self.dtilde_threshold > 0
-                and math.isfinite(self.dtilde_threshold)):
-            p.add("simulation.dtilde_threshold", "a positive number (rad/s^2)", self.dtilde_threshold)
+        horizon = times.get("horizon")
+        ws = self.window_start
+        if ws is not None:
+            finite = (isinstance(ws, (int, float, np.integer, np.floating)) and not isinstance(ws, (bool, np.bool_))
+                      and math.isfinite(ws))
+            if not finite or ws < 0 or (horizon is not None and ws >= horizon):
+                span = f"[0, horizon = {horizon}) s" if horizon is not None else "[0, horizon) s"
+                p.add("simulation.window_start", f"None or a time in {span}", ws)
+        thr = self.dtilde_threshold
+        if not (isinstance(thr, (int, float, np.integer, np.floating)) and not isinstance(thr, (bool, np.bool_))
+                and math.isfinite(thr) and thr > 0):
+            p.add("simulation.dtilde_threshold", "a positive number (rad/s^2)", thr)
+        if len(times) == 2 and every_ok:
+            try:
+                check_time_grid(times["dt"], times["horizon"], int(every))
+            except SymformError as exc:
+                _absorb(p, exc, "simulation.")
         p.raise_if_any(ScenarioError)
-        try:
-            check_time_grid(self.dt, self.horizon, self.sample_every)
-        except SymformError as exc:
-            raise ScenarioError(str(exc).replace("invalid time grid", "invalid simulation settings")) from None
 
     @property
     def steps(self) -> int:
@@ -83,6 +111,13 @@ class Scenario:
     ``drones`` and ``gains`` have one entry per follower. ``theta0`` and ``omega0`` are the
     initial attitudes and rates, shape (N, 3). ``protocols`` maps names to law configurations
     (the paper's SIDO, IDO, COM by default); ``law`` holds the options shared by all of them.
+
+    Construction validates every field (types, counts, finite initial conditions, a leader
+    that is finite with its first two derivatives over the horizon, a disturbance finite at
+    the initial states) and gathers the problems into one
+    :class:`~symform.errors.ScenarioError`; it then warns
+    (:class:`~symform.errors.StabilityWarning`) when ``sim.dt`` exceeds the stability limit of
+    the explicit method for the gains and graph (:mod:`symform.stability`).
     """
 
     name: str
@@ -101,29 +136,59 @@ class Scenario:
     notes: tuple = ()
 
     def __post_init__(self):
-        n = self.topology.n
         p = ProblemList(f"scenario {self.name!r}")
-        if len(self.drones) != n:
-            p.add("drones", f"{n} entries (one per follower)", len(self.drones))
-        if len(self.gains) != n:
-            p.add("gains", f"{n} entries (one per follower)", len(self.gains))
+        if not isinstance(self.name, str):
+            p.add("name", "a string", self.name)
+        if not isinstance(self.description, str):
+            p.add("description", "a string", self.description)
+        for key, cls in (("leader", Leader), ("disturbance", Disturbance), ("differentiator", DifferentiatorConfig),
+                         ("law", LawConfig), ("sim", SimSettings)):
+            if not isinstance(getattr(self, key), cls):
+                p.add(key, f"a {cls.__module__}.{cls.__name__}", type(getattr(self, key)).__name__)
+        n = None
+        if isinstance(self.topology, Topology):
+            n = self.topology.n
+        else:
+            p.add("topology", "a symform.graph.Topology", type(self.topology).__name__)
+        for key, cls in (("drones", DroneParams), ("gains", Gains), ("protocols", LawConfig), ("notes", str)):
+            v = getattr(self, key)
+            if isinstance(v, (str, bytes, dict)) or not isinstance(v, (tuple, list)):
+                p.add(key, f"a tuple of {cls.__name__}", type(v).__name__)
+                continue
+            wrong = [f"{k + 1}: {type(x).__name__}" for k, x in enumerate(v) if not isinstance(x, cls)]
+            if wrong:
+                p.add(key, f"a tuple of {cls.__name__} (entry: type)", ", ".join(wrong))
+            elif key in ("drones", "gains") and n is not None and len(v) != n:
+                p.add(key, f"{n} entries (one per follower)", len(v))
+            else:
+                object.__setattr__(self, key, tuple(v))
         for key in ("theta0", "omega0"):
-            v = np.asarray(getattr(self, key), dtype=float)
-            if v.shape != (n, 3):
-                p.add(f"initial.{key[:-1]}", f"an array of shape ({n}, 3)", f"shape {v.shape}")
+            raw = getattr(self, key)
+            v, why = real_array(raw)
+            field_name = f"initial.{key[:-1]}"
+            if v is None:
+                p.add(field_name, f"an array of shape (N, 3) of numbers, {why}", raw)
+            elif n is not None and v.shape != (n, 3):
+                p.add(field_name, f"an array of shape ({n}, 3)", f"shape {v.shape}")
             elif not np.all(np.isfinite(v)):
                 bad = [f"drone {i + 1} {AXES[k]}" for i, k in zip(*np.nonzero(~np.isfinite(v)))]
-                p.add(f"initial.{key[:-1]}", "finite numbers", "non-finite at " + ", ".join(bad))
+                p.add(field_name, "finite numbers", "non-finite at " + ", ".join(bad))
             else:
                 v = v.copy()
                 v.setflags(write=False)
                 object.__setattr__(self, key, v)
-        names = [c.name for c in self.protocols]
-        if not names:
-            p.add("protocols", "at least one protocol", [])
-        if len(set(names)) != len(names):
-            p.add("protocols", "distinct names", names)
+        if isinstance(self.protocols, tuple) and all(isinstance(c, LawConfig) for c in self.protocols):
+            names = [c.name for c in self.protocols]
+            if not names:
+                p.add("protocols", "at least one protocol", [])
+            if len(set(names)) != len(names):
+                p.add("protocols", "distinct names", names)
+        if not p:
+            _check_expressions(self, p)
         p.raise_if_any(ScenarioError)
+        from .stability import check_scenario
+
+        check_scenario(self)   # warns (StabilityWarning) when sim.dt is too large for the gains
 
     def __eq__(self, other) -> bool:
         # field by field: theta0 / omega0 are arrays, which the generated __eq__ cannot compare
@@ -173,6 +238,35 @@ class Scenario:
 
     def to_toml(self) -> str:
         return dumps(self)
+
+
+def _check_expressions(sc: "Scenario", p: ProblemList) -> None:
+    """The leader and the disturbance must be finite where the run starts (Assumption 1: smooth leader).
+
+    The leader and its first two derivatives (which the law uses) are evaluated on 21 times
+    spanning the horizon, the disturbance at every drone's initial state at t = 0: an
+    expression such as ``sqrt(t)`` or ``log(t)`` (infinite derivative or value at 0) would
+    otherwise turn the first step into NaN.
+    """
+    times = np.linspace(0.0, sc.sim.horizon, 21)
+    lead = sc.leader.function().map(len(times))
+    with np.errstate(all="ignore"):
+        values = [np.array(v) for v in lead(times.reshape(1, -1))]     # each (3, 21)
+    for k, axis in enumerate(AXES):
+        for name, v in zip(("Theta_0", "Theta_0'", "Theta_0''"), values):
+            bad = np.nonzero(~np.isfinite(v[k]))[0]
+            if len(bad):
+                p.add(f"leader.{axis}", "a smooth trajectory: finite, with finite first and second derivatives "
+                      "(Assumption 1)", f"{name} = {v[k, bad[0]]} at t = {times[bad[0]]:g} s")
+                break
+    dist = sc.disturbance.function().map(sc.n)
+    with np.errstate(all="ignore"):
+        d = np.array(dist(sc.theta0.T, sc.omega0.T, np.zeros((1, sc.n))))       # (3, N)
+    for k, axis in enumerate(AXES):
+        bad = np.nonzero(~np.isfinite(d[k]))[0]
+        if len(bad):
+            p.add(f"disturbance.{axis}", "a finite value at every drone's initial state and t = 0",
+                  f"{d[k, bad[0]]} for drone{'s' if len(bad) > 1 else ''} {', '.join(str(i + 1) for i in bad)}")
 
 
 # ---------------------------------------------------------------------- the paper
@@ -281,7 +375,37 @@ def _check_numbers(value, where: str, p: ProblemList, shape_hint: str) -> bool:
 
 
 def loads(text: str, *, source: str = "<string>") -> Scenario:
-    """Parse and validate a scenario from TOML text (keys not given take the paper's values)."""
+    """Parse and validate a scenario from TOML text (keys not given take the paper's values).
+
+    Parameters
+    ----------
+    text : str
+        The TOML document. Expressions (``[leader]``, ``[disturbance]``) are parsed by
+        :mod:`symform.expr`, never evaluated as Python.
+    source : str
+        Where the text came from, for messages (a file name).
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        Listing every problem of the file: unknown keys, wrong types, invalid values, each
+        named by its place in the file (``gains.k_theta``, ``drones.3.inertia``, ``graph: ...``).
+    SymformTypeError
+        When ``text`` is not a ``str``.
+
+    Warns
+    -----
+    StabilityWarning
+        When ``simulation.dt`` is beyond the explicit method's stability limit for the gains
+        (:func:`symform.stability.check_scenario`).
+    """
+    if not isinstance(text, str):
+        raise SymformTypeError(f"{source}: expected TOML text (a str), received {type(text).__name__}"
+                               + (" (decode bytes with .decode('utf-8') first)" if isinstance(text, bytes) else ""))
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -290,10 +414,32 @@ def loads(text: str, *, source: str = "<string>") -> Scenario:
 
 
 def load(path: str | Path) -> Scenario:
-    """Read a scenario TOML file, or a built-in scenario by name (``"paper"``)."""
+    """Read a scenario TOML file, or a built-in scenario by name (``"paper"``).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        A UTF-8 TOML file, or a key of :data:`BUILTIN`.
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ScenarioError
+        A missing path, a directory, undecodable bytes, or any problem :func:`loads` finds.
+    SymformTypeError
+        When ``path`` is neither a ``str`` nor a ``Path``.
+    """
+    if not isinstance(path, (str, Path)):
+        raise SymformTypeError(f"scenario: expected a file path (str or pathlib.Path) or one of the built-in names "
+                               f"({', '.join(BUILTIN)}), received {type(path).__name__} {path!r:.80}")
     if str(path) in BUILTIN:
         return BUILTIN[str(path)]()
     path = Path(path)
+    if path.is_dir():
+        raise ScenarioError(f"scenario file {path}: expected a TOML file, received a directory")
     if not path.is_file():
         raise ScenarioError(f"scenario file {path}: expected an existing TOML file or one of the built-in "
                             f"names ({', '.join(BUILTIN)}), received a path that does not exist")
@@ -348,10 +494,12 @@ def _from_doc(doc: dict, source: str) -> Scenario:
                 p.add("graph", "both adjacency and pinning", sorted(k for k in ("adjacency", "pinning") if k in g))
             elif _check_numbers(g["adjacency"], "graph.adjacency", p, "an N x N array of numbers") and \
                     _check_numbers(g["pinning"], "graph.pinning", p, "N numbers"):
-                topology = Topology(np.array(g["adjacency"], dtype=float), np.array(g["pinning"], dtype=float),
-                                    name=gname)
+                topology = Topology(g["adjacency"], g["pinning"], name=gname)   # Topology checks shapes
                 if gn is not None and gn != topology.n:
                     p.add("graph.n", f"the size of graph.adjacency ({topology.n})", gn)
+        elif "n" in g and gn is not None:
+            p.add("graph.n", "graph.edges or graph.adjacency + graph.pinning alongside it (without them the "
+                  f"paper's {base.topology.n}-drone graph is used)", gn)
     except SymformError as exc:
         _absorb(p, exc, "graph: ")
     n = topology.n
@@ -363,7 +511,7 @@ def _from_doc(doc: dict, source: str) -> Scenario:
     _unknown(gtab, _GAINS, "gains.", p)
     over = _table(doc, "drones", p)
     for key in over:
-        if not (key.isdigit() and 1 <= int(key) <= n):
+        if not (key.isdigit() and key == str(int(key)) and 1 <= int(key) <= n):
             p.add(f"drones.{key}", f"a drone number between 1 and {n}", key)
 
     def numbers(tab: dict, keys: set, where: str) -> dict:
@@ -484,7 +632,11 @@ def _from_doc(doc: dict, source: str) -> Scenario:
         if not _check_numbers(v, f"initial.{key}", p, f"a number, 3 numbers, or {n} rows of 3 numbers"):
             init[key] = np.zeros((n, 3))
             continue
-        arr = np.array(v, dtype=float)
+        arr, why = real_array(v)
+        if arr is None:
+            p.add(f"initial.{key}", f"a number, 3 numbers, or {n} rows of 3 numbers, {why}", v)
+            init[key] = np.zeros((n, 3))
+            continue
         if arr.ndim == 0 or arr.shape == (3,):
             arr = np.broadcast_to(arr, (n, 3))
         if arr.shape != (n, 3):
