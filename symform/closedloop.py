@@ -12,13 +12,28 @@ same instant: ``U`` solves ``U = q + g (A (base + G sat(U)))`` (``u_cmd`` is aff
 neighbours' accelerations, :attr:`symform.law.DroneLaw.u_affine`). The loop is solved, never
 evaluated with stale values:
 
-* acyclic graph: the coupling matrix is nilpotent, so ``longest_path`` Jacobi sweeps from
-  ``U = q`` give the exact solution (a drone at depth k is exact after k sweeps);
+* acyclic graph: the drones are evaluated **level by level** (a drone's level is the length
+  of the longest follower path into it); each level receives the exact same-instant
+  accelerations of the levels below it (Gauss-Seidel in topological order), so the solution
+  is exact with no iteration and no residual. :attr:`Formation.sweeps` is the number of
+  levels after the first (the longest path): the Jacobi sweeps from ``U = q`` that would
+  reach the same solution, since the coupling matrix is nilpotent;
 * graph with cycles: the map is a contraction when the spectral radius ``r`` of
   ``|g| A |G|`` (per axis) is below 1 (it is for identical drones under Assumption 4, since
   ``C^{-1}A`` then has ``r < 1``); we sweep until ``r^k < 1e-15`` and output the fixed-point
   residual, which the simulator checks. With ``r >= 1`` we refuse with
   :class:`~symform.errors.AlgebraicLoopError`.
+
+Speed
+-----
+The per-drone kernel (:meth:`Formation.drone_kernel`) is the law's SX with the parameters
+every drone shares substituted as constants and common subexpressions merged; only the
+parameters that differ between drones (usually ``deg`` and ``b``) stay inputs.
+:meth:`Formation.couple` maps a kernel over each level (a plain serial ``map``), forms the
+neighbour sums as dense-times-sparse products (CasADi's fast kernel for that case; the
+generic sparse product is several times slower), and can hand results on split by level so
+that an integrator's stages pass them along without formation-wide copies
+(:mod:`symform.simulate` fuses the RK stage arithmetic into the kernels this way).
 """
 from __future__ import annotations
 
@@ -75,7 +90,11 @@ class Formation:
     rhs : casadi.Function
         ``(x, t) -> (xdot, signals)`` of the whole formation.
     sweeps : int
-        Jacobi sweeps used to solve the algebraic loop (0 when there is none).
+        Jacobi sweeps used to solve the algebraic loop on graphs with cycles; on acyclic
+        graphs the levels after the first (the longest path), which the level-by-level
+        solve replaces exactly; 0 when there is no loop.
+    loop_method : str
+        ``"none"``, ``"levels"`` (acyclic) or ``"jacobi"`` (cycles).
     """
 
     def __init__(self, topology: Topology, drones, gains, leader: Leader, disturbance: Disturbance,
@@ -95,7 +114,16 @@ class Formation:
             self.law.param_vector(self.drones[i], self.gains[i], topology.in_degree[i], topology.pinning[i])
             for i in range(n)])
         self.sweeps, self.contraction = self._loop_plan()
-        self.rhs = self._build_rhs()
+        if self.sweeps == 0:
+            self.loop_method = "none"
+        elif self.topology.is_acyclic:
+            self.loop_method = "levels"
+        else:
+            self.loop_method = "jacobi"
+        self._kernels = self._drone_functions()
+        self._plan = _LevelPlan(self)
+        self.rhs = self._build_rhs(signals=True)
+        self.rhs_xdot = self._build_rhs(signals=False)
 
     # ------------------------------------------------------------------
     @property
@@ -132,72 +160,269 @@ class Formation:
                 f"too slowly (spectral radius {r:.6f}: {sweeps} sweeps needed, at most {MAX_SWEEPS} allowed)")
         return sweeps, r
 
-    def _build_rhs(self) -> ca.Function:
-        law, lay, n = self.law, self.layout, self.n
-        nxi = lay.block.size
+    def _drone_functions(self):
+        """Per-drone SX functions ``(x, s_to, s_domega, leader, p, t) -> ...`` for the mapped formation.
+
+        ``s_to = [s_theta; s_omega]`` and ``s_domega`` are the neighbour sums. ``light`` returns
+        ``(xdot, tx)``; ``full`` takes the drone's consistency error as a seventh input and
+        returns ``(xdot, tx, signals)``, ``signals`` its block of :data:`SIGNAL_BLOCK`. ``tx`` is what the
+        drone transmits as its acceleration ``Omega_i'`` (:attr:`LawConfig.omega_dot`). The
+        disturbance is evaluated inside the kernel, from the drone's own state and ``t``.
+
+        Parameters that every drone shares (identical rows of :attr:`param_matrix`) are
+        substituted as constants, so the kernel is specialised (constants folded, common
+        subexpressions merged); only the rows that differ between drones (usually ``deg``
+        and ``b``) stay inputs, in :attr:`param_rows`.
+        """
+        law = self.law
+        st = law.state
+        P = self.param_matrix
+        varying = np.nonzero(np.any(P != P[:, :1], axis=1))[0]
+        self.param_rows = varying
+        xs = ca.SX.sym("x", st.size)
+        s_to = ca.SX.sym("s_to", 6)
+        s_do = ca.SX.sym("s_domega", 3)
+        ld = ca.SX.sym("leader", law.LEADER.size)
+        pv = ca.SX.sym("p", len(varying))
+        t = ca.SX.sym("t")
+        p = ca.SX(ca.DM(P[:, 0]))
+        for k, r in enumerate(varying):
+            p[int(r)] = pv[k]
+        d = self.disturbance.function()(xs[st.slice("theta")], xs[st.slice("omega")], t)
+        names = ["xdot", "accel", "f", "g"] + [f.name for f in law.signals]
+        e = dict(zip(names, law.function(names)(xs, ca.vertcat(s_to, s_do), ld, p, d)))
+        if self.config.omega_dot == "exact":
+            tx = e["accel"]                                     # F + G sat(U) + D
+        elif self.config.omega_dot == "estimated":
+            tx = e["f"] + e["g"] * e["u_sat"] + e["d_hat"]      # F + G sat(U) + D^
+        else:
+            tx = ca.SX.zeros(3)
+        e["track_err"] = xs[st.slice("theta")] - ld[law.LEADER.slice("theta0")]
+        e["consistency"] = ca.SX.sym("consistency")
+        sig = ca.vertcat(*[e[f.name] for f in SIGNAL_BLOCK])
+        ins, names_in = [xs, s_to, s_do, ld, pv, t], ["x", "s_to", "s_domega", "leader", "p", "t"]
+        opts = {"cse": True}
+        light = ca.Function("drone_xdot", ins, [e["xdot"], tx], names_in, ["xdot", "tx"], opts)
+        full = ca.Function("drone_full", ins + [e["consistency"]], [e["xdot"], tx, sig],
+                           names_in + ["consistency"], ["xdot", "tx", "signals"], opts)
+        return light, full
+
+    def _levels(self) -> list[np.ndarray]:
+        """Drones grouped by depth in the follower graph (acyclic graphs), or one group."""
+        topo = self.topology
+        if self.sweeps == 0:
+            return [np.arange(self.n)]
+        level = np.zeros(self.n, dtype=int)
+        for i in topo.topological_order:
+            nb = topo.in_neighbours(i)
+            if nb:
+                level[i] = 1 + max(level[j] for j in nb)
+        return [np.nonzero(level == k)[0] for k in range(level.max() + 1)]
+
+    def drone_kernel(self, signals: bool = False) -> ca.Function:
+        """The per-drone SX kernel that :meth:`couple` maps over the drones.
+
+        ``(x, s_to, s_domega, leader, p, t) -> (xdot, tx)``, or with ``signals``
+        ``(x, s_to, s_domega, leader, p, t, consistency) -> (xdot, tx, signals)``: ``x`` one
+        drone's state (30 for SIDO), ``s_to = [s_theta; s_omega]`` and ``s_domega`` its
+        neighbour sums, ``leader = [theta0; dtheta0; ddtheta0]``, ``p`` its entries of the
+        rows :attr:`param_rows` of :attr:`param_matrix`, ``tx`` the acceleration it transmits,
+        ``signals`` its block of :data:`SIGNAL_BLOCK`.
+        """
+        return self._kernels[1 if signals else 0]
+
+    def couple(self, kernel: ca.Function, X, t, extra=(), blocks: bool = False) -> list:
+        """Evaluate a per-drone kernel over the formation, coupled through the graph.
+
+        Parameters
+        ----------
+        kernel : casadi.Function
+            ``(x_i, s_to_i, s_domega_i, leader, p_i, t, *extra_i) -> (out_0, tx, out_2, ...)``,
+            :meth:`drone_kernel` or a function built around it; output 1 must be the
+            transmitted acceleration ``tx`` (3 rows).
+        X : casadi.MX, shape (state block size, N), or LevelBlocks
+            The drones' states, one column per drone; the neighbour sums are formed from them.
+        t : casadi.MX
+            Time (s).
+        extra : sequence of casadi.MX or LevelBlocks
+            Further per-drone inputs, one column per drone.
+        blocks : bool
+            Return each output as :class:`LevelBlocks` (one matrix per level, as the kernel
+            produced it) instead of one matrix in drone order. A chain of ``couple`` calls
+            (the stages of an integrator) passes blocks along and gathers once at the end,
+            saving a copy of the whole state per call.
+
+        Returns
+        -------
+        list
+            Each output of ``kernel`` (one column per drone, drone order; or LevelBlocks),
+            and last the residual of the neighbour-acceleration loop (``0`` unless the graph
+            has cycles).
+
+        The neighbour accelerations ``s_domega`` of the same instant are exact: on acyclic
+        graphs the drones are evaluated level by level (each level fed the ``tx`` of the levels
+        below it, Gauss-Seidel in topological order, no iteration); with cycles by the Jacobi
+        sweeps of the module docstring.
+        """
+        plan = self._plan
+        Xb = self.to_blocks(X)
+        extra_b = [self.to_blocks(e) for e in extra]
+        rows = lambda name: self.law.state.slice(name)  # noqa: E731 - index arithmetic via the Block
+        th, om = rows("theta"), rows("omega")
+        if om.start == th.stop:                              # theta and omega adjacent: one slice
+            TO = ca.horzcat(*[B[th.start:om.stop, :] for B in Xb])
+        else:                                                # pragma: no cover - layout keeps them adjacent
+            TO = ca.horzcat(*[ca.vertcat(B[th, :], B[om, :]) for B in Xb])
+        S = _dense_times_sparse(TO, plan.A.T)                # [s_theta; s_omega], 6 x N, level order
+        th0, dth0, ddth0 = self.leader.function()(t)
+        lead = ca.vertcat(th0, dth0, ddth0)
+        kern, hoist = self._hoisted(kernel)
+        shared = [] if hoist is None else [hoist(lead, t)]
+
+        def mapped(k, s_do):
+            # a plain serial map (leader and t repeated by the call): a map with ``reduce_in``
+            # is wrapped in a function that copies every output once more
+            a, b = plan.offsets[k], plan.offsets[k + 1]
+            f = kern if b - a == 1 else kern.map(b - a)
+            Sk = S if plan.nlevels == 1 else S[:, a:b]
+            return f(Xb[k], Sk, s_do, lead, ca.DM(plan.P[:, a:b]), t, *shared, *[e[k] for e in extra_b])
+
+        if self.loop_method == "jacobi":
+            outs = self._jacobi(Xb[0], S, t, lambda s_do: mapped(0, s_do))
+            residual = outs.pop()
+            parts = [outs]
+        else:
+            residual = ca.MX(0)
+            parts, txs = [], []
+            for k in range(plan.nlevels):
+                m = plan.offsets[k + 1] - plan.offsets[k]
+                s_domega = ca.MX(ca.DM.zeros(3, m))
+                for j, sub in plan.blocks[k]:
+                    s_domega = _dense_times_sparse(txs[j], sub.T, s_domega)
+                outs = mapped(k, s_domega)
+                parts.append(outs)
+                txs.append(outs[1])
+        out = [LevelBlocks(o[i] for o in parts) for i in range(kernel.n_out())]
+        if not blocks:
+            out = [self.from_blocks(o) for o in out]
+        return out + [residual]
+
+    def _hoisted(self, kernel: ca.Function):
+        """``kernel`` with its subexpressions of the leader and time alone hoisted out.
+
+        Returns ``(kernel', H)``: ``kernel'`` takes one more input after ``t`` (the hoisted
+        values) and ``H(leader, t)`` computes them once per evaluation of the formation - e.g.
+        the ``1.5 sin(0.5 t)`` of the paper's disturbance, otherwise evaluated per drone.
+        ``H`` is ``None`` when nothing depends on the shared inputs alone.
+        """
+        cache = self.__dict__.setdefault("_hoist_cache", {})
+        if id(kernel) in cache:
+            return cache[id(kernel)][1:]
+        ins = kernel.sx_in()
+        outs = kernel.call(ins)
+        flat = ca.vertcat(*[ca.vec(o) for o in outs])
+        ret, syms, par = ca.extract_parametric(flat, ca.vertcat(ins[3], ins[5]))
+        if not syms:
+            cache[id(kernel)] = (kernel, kernel, None)
+            return kernel, None
+        h = ca.vertcat(*syms)
+        parts, k = [], 0
+        for o in outs:
+            parts.append(ca.reshape(ret[k:k + o.numel()], o.shape[0], o.shape[1]))
+            k += o.numel()
+        names_in = [kernel.name_in(i) for i in range(kernel.n_in())]
+        new_ins = ins[:6] + [h] + ins[6:]
+        kern = ca.Function(kernel.name() + "_h", new_ins, parts, names_in[:6] + ["hoisted"] + names_in[6:],
+                           [kernel.name_out(i) for i in range(kernel.n_out())], {"cse": True})
+        hoist = ca.Function(kernel.name() + "_shared", [ins[3], ins[5]], [ca.vertcat(*par)], ["leader", "t"], ["hoisted"])
+        cache[id(kernel)] = (kernel, kern, hoist)
+        return kern, hoist
+
+    def to_blocks(self, M) -> "LevelBlocks":
+        """A matrix with one column per drone (drone order) as :class:`LevelBlocks`."""
+        if isinstance(M, LevelBlocks):
+            return M
+        plan = self._plan
+        if plan.nlevels == 1 and plan.identity:
+            return LevelBlocks([M])
+        out = []
+        for idx in plan.levels:
+            cols = _columns(idx, self.n)
+            out.append(M if cols is None else M[:, cols])
+        return LevelBlocks(out)
+
+    def from_blocks(self, B: "LevelBlocks"):
+        """:class:`LevelBlocks` back to one matrix, one column per drone in drone order."""
+        M = B[0] if len(B) == 1 else ca.horzcat(*B)
+        return M if self._plan.identity else M[:, self._plan.inverse]
+
+    def _build_rhs(self, signals: bool = True) -> ca.Function:
+        """The formation's right-hand side: :meth:`drone_kernel` coupled by :meth:`couple`.
+
+        With ``signals`` the function is ``(x, t) -> (xdot, signals)``, else ``(x, t) -> xdot``
+        (what the inner RK stages need).
+        """
+        lay, n = self.layout, self.n
         x = ca.MX.sym("x", lay.size)
         t = ca.MX.sym("t")
-        X = ca.reshape(x, nxi, n)
-        rows = lambda name: law.state.slice(name)  # noqa: E731 - index arithmetic via the Block
-        theta = X[rows("theta"), :]
-        omega = X[rows("omega"), :]
+        X = ca.reshape(x, lay.block.size, n)
+        if not signals:
+            xdot = self.couple(self.drone_kernel(False), X, t)[0]
+            return ca.Function("formation_xdot", [x, t], [ca.reshape(xdot, -1, 1)], ["x", "t"], ["xdot"])
+        theta = X[self.law.state.slice("theta"), :]
+        xdot, _, sig, residual = self.couple(self.drone_kernel(True), X, t, [self.consistency(theta)])
+        th0, dth0, _ = self.leader.function()(t)
+        sig = ca.vertcat(ca.reshape(sig, -1, 1), th0, dth0, residual)
+        return ca.Function("formation_rhs", [x, t], [ca.reshape(xdot, -1, 1), sig], ["x", "t"], ["xdot", "signals"])
+
+    def _jacobi(self, X, S, t, mapped):
+        """Graphs with cycles: Jacobi sweeps on ``U = q + g s_domega(U)`` (see module docstring)."""
+        law, n = self.law, self.n
+        rows = lambda name: law.state.slice(name)  # noqa: E731
+        theta, omega = X[rows("theta"), :], X[rows("omega"), :]
         AT = _sparse(self.topology.adjacency.T)
-        s_theta = ca.mtimes(theta, AT)
-        s_omega = ca.mtimes(omega, AT)
-        th0, dth0, ddth0 = self.leader.function()(t)
-        lead = ca.repmat(ca.vertcat(th0, dth0, ddth0), 1, n)
-        D = self.disturbance.function().map(n)(theta, omega, ca.repmat(t, 1, n))
-        P = ca.DM(self.param_matrix)
         pr = lambda name: self.param_matrix[law.params.slice(name), :]  # noqa: E731
         G = ca.DM(1.0 / pr("inertia"))
         lo, hi = ca.DM(pr("u_lower")), ca.DM(pr("u_upper"))
         zeros3 = ca.MX.zeros(3, n)
-
-        residual = ca.MX(0)
-        if self.sweeps == 0:
-            s_domega = zeros3
+        th0, dth0, ddth0 = self.leader.function()(t)
+        leadn = ca.repmat(ca.vertcat(th0, dth0, ddth0), 1, n)
+        q, g = law.u_affine.map(n)(X, ca.vertcat(S, zeros3), leadn, ca.DM(self.param_matrix))
+        if self.config.omega_dot == "exact":
+            d_tx = self.disturbance.function().map(n)(theta, omega, ca.repmat(t, 1, n))
+        elif self.config.observer:
+            d_tx = X[rows("d_hat"), :]
         else:
-            q, g = law.u_affine.map(n)(X, ca.vertcat(s_theta, s_omega, zeros3), lead, P)
-            if self.config.omega_dot == "exact":
-                d_tx = D
-            elif self.config.observer:
-                d_tx = X[rows("d_hat"), :]
-            else:
-                d_tx = zeros3
-            base = _coriolis_matrix(omega, pr("inertia")) + d_tx
-            u = q
-            for _ in range(self.sweeps):
-                s_domega = ca.mtimes(base + G * ca.fmin(ca.fmax(u, lo), hi), AT)
-                u = q + g * s_domega
+            d_tx = zeros3
+        base = _coriolis_matrix(omega, pr("inertia")) + d_tx
+        u = q
+        for _ in range(self.sweeps):
             s_domega = ca.mtimes(base + G * ca.fmin(ca.fmax(u, lo), hi), AT)
-            residual = ca.mmax(ca.fabs(q + g * s_domega - u))
-        nbr = ca.vertcat(s_theta, s_omega, s_domega)
-        outs = law.kernel.map(n)(X, nbr, lead, P, D)
-        sig = dict(zip(["xdot"] + list(law.signals.names), outs))
-        sig["track_err"] = theta - ca.repmat(th0, 1, n)
-        sig["consistency"] = self._consistency(theta)
-        per_drone = ca.vertcat(*[sig[f.name] for f in SIGNAL_BLOCK])
-        signals = ca.vertcat(ca.reshape(per_drone, -1, 1), th0, dth0, residual)
-        xdot = ca.reshape(sig["xdot"], -1, 1)
-        return ca.Function("formation_rhs", [x, t], [xdot, signals], ["x", "t"], ["xdot", "signals"])
+            u = q + g * s_domega
+        s_domega = ca.mtimes(base + G * ca.fmin(ca.fmax(u, lo), hi), AT)
+        residual = ca.mmax(ca.fabs(q + g * s_domega - u))
+        outs = list(mapped(ca.densify(s_domega)))
+        return outs + [residual]
 
-    def _consistency(self, theta):
-        """``sqrt(sum_j a_ij |Theta_i - Theta_j|^2)`` per drone, edge by edge (no cancellation)."""
+
+    def consistency(self, theta):
+        """``sqrt(sum_j a_ij |Theta_i - Theta_j|^2)`` per drone, edge by edge (no cancellation).
+
+        ``theta``: CasADi MX, shape (3, N), one column per drone; returns shape (1, N), dense.
+        """
         A = self.topology.adjacency
         ii, jj = np.nonzero(A)
         n = self.n
         if len(ii) == 0:
-            return ca.MX.zeros(1, n)
+            return ca.MX(ca.DM.zeros(1, n))
         e = len(ii)
         inc = np.zeros((n, e))
         inc[ii, np.arange(e)] = 1.0
         inc[jj, np.arange(e)] = -1.0
-        inc = _sparse(inc)
-        diff = ca.mtimes(theta, inc)                         # 3 x E: Theta_i - Theta_j per edge
+        diff = _dense_times_sparse(theta, inc)              # 3 x E: Theta_i - Theta_j per edge
         w = np.zeros((e, n))
         w[np.arange(e), ii] = A[ii, jj]
-        w = _sparse(w)
-        return ca.sqrt(ca.mtimes(ca.sum1(diff * diff), w))   # 1 x N
+        return ca.sqrt(_dense_times_sparse(ca.sum1(diff * diff), w))     # 1 x N
 
     # ------------------------------------------------------------------
     def initial_state(self, theta, omega, t0: float = 0.0) -> np.ndarray:
@@ -228,6 +453,63 @@ def _coriolis_matrix(omega, inertia: np.ndarray):
     J = ca.MX.sym("J", 3)
     f = ca.Function("coriolis", [w, J], [coriolis(w, J)])
     return f.map(omega.shape[1])(omega, ca.DM(inertia))
+
+
+class LevelBlocks(tuple):
+    """Per-drone matrices split by level (:meth:`Formation.couple`): one matrix per level,
+    columns in level order. A tuple, tagged so that ``couple`` knows not to split it again."""
+
+
+class _LevelPlan:
+    """The level structure :meth:`Formation.couple` evaluates in (computed once).
+
+    ``levels``: drone indices per level (one level without a loop, or with cycles: Jacobi);
+    ``order``: the drones in level order, ``inverse`` its inverse permutation, ``identity``
+    when level order is drone order; ``offsets``: where each level starts in level order;
+    ``A``: the adjacency in level order; ``P``: the varying parameter rows in level order;
+    ``blocks[k]``: ``(j, A[level k, level j])`` for the lower levels j that level k receives from.
+    """
+
+    def __init__(self, formation):
+        n = formation.n
+        if formation.loop_method == "levels":
+            self.levels = formation._levels()
+        else:
+            self.levels = [np.arange(n)]
+        self.nlevels = len(self.levels)
+        self.order = np.concatenate(self.levels)
+        self.identity = bool(np.array_equal(self.order, np.arange(n)))
+        self.inverse = np.argsort(self.order).tolist()
+        self.offsets = np.concatenate([[0], np.cumsum([len(i) for i in self.levels])]).astype(int).tolist()
+        A = formation.topology.adjacency
+        self.A = A[np.ix_(self.order, self.order)]
+        self.P = formation.param_matrix[formation.param_rows][:, self.order]
+        self.blocks = []
+        for k, idx in enumerate(self.levels):
+            row = []
+            for j in range(k):
+                sub = A[np.ix_(idx, self.levels[j])]
+                if np.any(sub):
+                    row.append((j, sub))
+            self.blocks.append(row)
+
+
+def _columns(idx: np.ndarray, n: int):
+    """``None`` when ``idx`` is every column in order, else a column selector (a slice if contiguous)."""
+    idx = np.asarray(idx)
+    if len(idx) == n and np.array_equal(idx, np.arange(n)):
+        return None
+    if np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx.tolist()
+
+
+def _dense_times_sparse(X, M: np.ndarray, Z=None):
+    """``Z + X M`` with ``X`` dense and ``M`` a sparse constant: a dense result, so that
+    CasADi uses its dense-times-sparse kernel (the generic sparse product is ~5x slower)."""
+    if Z is None:
+        Z = ca.MX(ca.DM.zeros(X.shape[0], M.shape[1]))
+    return ca.mac(ca.densify(X), _sparse(M), Z)
 
 
 def _sparse(M: np.ndarray) -> ca.DM:

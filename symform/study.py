@@ -6,7 +6,9 @@ sizes metric by metric against tolerances stated in :data:`STEP_TOLERANCES`.
 """
 from __future__ import annotations
 
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -14,7 +16,7 @@ import numpy as np
 
 from . import metrics as metrics_mod
 from .scenario import Scenario
-from .simulate import SimulationResult, simulate
+from .simulate import SimulationResult, native_loop, resolve_backend, simulate
 
 __all__ = ["Run", "run_protocols", "STEP_TOLERANCES", "StepCheckRow", "step_check"]
 
@@ -35,32 +37,55 @@ class Run:
 
 
 def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float | None = None,
-                  protocols=None, progress: Callable[[str], None] | None = None) -> dict[str, Run]:
-    """Simulate each protocol of ``scenario``; returns ``{protocol name: Run}``.
+                  protocols=None, progress: Callable[[str], None] | None = None,
+                  workers: int | None = None, backend: str | None = None) -> dict[str, Run]:
+    """Simulate each protocol of ``scenario``; returns ``{protocol name: Run}`` (in protocol order).
 
     ``omega_dot`` overrides the scenario's ``Omega_id'`` mode; ``dt`` its step (the stored
     sample period is kept: ``sample_every`` scales with it).
+
+    ``workers``: protocols simulated at the same time, in threads (default: one per core, at
+    most one per protocol). The compiled path releases the GIL while it integrates, so the
+    runs share the cores; with the VM backend (or ``workers=1``) they run one after the
+    other. Results do not depend on it: each run is the same deterministic computation.
+    ``backend`` is passed to :func:`~symform.simulate.simulate`.
     """
     sim = scenario.sim
     step = sim.dt if dt is None else dt
     every = max(1, int(round(sim.sample_every * sim.dt / step)))
-    out = {}
-    names = protocols or [c.name for c in scenario.protocols]
-    for name in names:
-        changes = {} if omega_dot is None else {"omega_dot": omega_dot}
+    names = list(protocols or [c.name for c in scenario.protocols])
+    changes = {} if omega_dot is None else {"omega_dot": omega_dot}
+    backend = resolve_backend(backend)
+    jobs = []
+    for name in names:                      # symbolic builds: in this thread, one at a time
         formation = scenario.formation(name, **changes)
         x0 = formation.initial_state(scenario.theta0, scenario.omega0)
+        native_ok = sim.method != "cvodes" and backend != "vm" and (
+            native_loop(formation, step, every, sim.method, required=(backend == "native")) is not None)
+        jobs.append((name, formation, x0, native_ok))
+    if workers is None:
+        workers = min(len(jobs), os.cpu_count() or 1)
+    parallel = workers > 1 and len(jobs) > 1 and all(ok for *_, ok in jobs)
+
+    def one(job):
+        name, formation, x0, _ = job
         mode = formation.config.omega_dot
         t0 = time.perf_counter()
         if progress:
             progress(f"  {name:5s} Omega_id' {mode:9s} dt={step:g} s: {sim.steps * sim.dt / step:.0f} steps ...")
         result = simulate(formation, x0, dt=step, horizon=sim.horizon, sample_every=every, method=sim.method,
-                          meta={"scenario": scenario.name})
+                          meta={"scenario": scenario.name}, backend=backend)
         m = metrics_mod.compute(result, sim.window_start, sim.dtilde_threshold)
         if progress:
-            progress(f"        done in {time.perf_counter() - t0:.1f} s")
-        out[name] = Run(name, mode, step, result, m)
-    return out
+            progress(f"        {name} done in {time.perf_counter() - t0:.1f} s" if parallel
+                     else f"        done in {time.perf_counter() - t0:.1f} s")
+        return Run(name, mode, step, result, m)
+
+    if not parallel:
+        return {job[0]: one(job) for job in jobs}
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="symform-protocol") as pool:
+        runs = list(pool.map(one, jobs))
+    return {r.protocol: r for r in runs}
 
 
 #: Tolerances of the step-size check, stated before looking at the numbers.

@@ -1,0 +1,307 @@
+"""The compiled path: a CasADi function generated to C, built with gcc, loaded back (the *how*).
+
+:func:`compile_function` turns any :class:`casadi.Function` into a native one:
+
+1. CasADi generates its C source (deterministic: the same symbolic content gives the same
+   bytes);
+2. the source, the compiler's identity and the flags are hashed (SHA-256); the shared
+   library is stored under that hash in the cache folder, so a second run - in this
+   process, in another process, or tomorrow - loads it without compiling again;
+3. otherwise gcc builds it with :data:`FLAGS` (``-O3``, never ``-ffast-math``, which lets the
+   compiler delete NaN checks: TRAPS.md) into a temporary file that is renamed into place,
+   so concurrent processes never load a half-written library;
+4. the library is loaded with :func:`casadi.external` under the function's own name
+   (``F.name()``: ``mapaccum`` renames what it builds, TRAPS.md).
+
+Where no compiler is found, or compiling fails, :func:`compile_function` raises
+:class:`NativeUnavailable` with a one-line reason; :func:`symform.simulate.simulate` then
+falls back to CasADi's virtual machine and says so once.
+
+The cache folder is ``$SYMFORM_CACHE`` if set, else ``$XDG_CACHE_HOME/symform``, else
+``~/.cache/symform``. Deleting it is always safe. ``SYMFORM_CC`` names another compiler.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from .errors import SymformError
+
+__all__ = ["FLAGS", "NativeUnavailable", "BuildInfo", "NativeLoop", "cache_dir", "compiler", "available",
+           "compile_function", "compile_loop", "clear_memory_cache"]
+
+#: gcc flags of the compiled path. ``-fPIC`` is required for a shared library and slows
+#: flat generated code (helpers stop inlining); ``-fno-semantic-interposition`` recovers
+#: most of it (TRAPS.md). No ``-ffast-math``: it deletes NaN checks. ``-ffp-contract=off``:
+#: no fused multiply-adds the virtual machine would not do either (gcc contracts by default
+#: where the target has FMA, e.g. aarch64), so both paths round alike on every platform.
+FLAGS = ("-O3", "-ffp-contract=off", "-shared", "-fPIC", "-fno-semantic-interposition")
+
+#: Seconds a compile may take before it is abandoned (and the VM used instead).
+COMPILE_TIMEOUT = 600
+
+
+class NativeUnavailable(SymformError, RuntimeError):
+    """The compiled path cannot be used here (no compiler, or the compile failed)."""
+
+
+@dataclass(frozen=True)
+class BuildInfo:
+    """How a native function was obtained.
+
+    ``key``: the SHA-256 of source, compiler and flags; ``library``: the shared library;
+    ``cached``: loaded from the cache (no compile); ``generate_s`` / ``compile_s`` /
+    ``load_s``: seconds spent generating C, compiling, loading; ``source_bytes``: size of the
+    generated C.
+    """
+
+    key: str
+    library: Path
+    cached: bool
+    generate_s: float
+    compile_s: float
+    load_s: float
+    source_bytes: int
+
+
+def cache_dir() -> Path:
+    """The on-disk cache of compiled libraries (created on first use)."""
+    env = os.environ.get("SYMFORM_CACHE")
+    if env:
+        return Path(env).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    base = Path(xdg).expanduser() if xdg else Path.home() / ".cache"
+    return base / "symform"
+
+
+_COMPILER: dict = {}
+
+
+def compiler() -> tuple[str, str] | None:
+    """``(path, version line)`` of the C compiler, or ``None`` when there is none."""
+    name = os.environ.get("SYMFORM_CC", "gcc")
+    if name in _COMPILER:
+        return _COMPILER[name]
+    path = shutil.which(name)
+    found = None
+    if path:
+        try:
+            out = subprocess.run([path, "--version"], capture_output=True, text=True, timeout=30)
+            if out.returncode == 0:
+                found = (path, (out.stdout.splitlines() or [""])[0].strip())
+        except (OSError, subprocess.SubprocessError):
+            found = None
+    _COMPILER[name] = found
+    return found
+
+
+def available() -> bool:
+    """True when a C compiler is there (the compiled path can be tried)."""
+    return compiler() is not None
+
+
+_MEMORY: dict[str, tuple[ca.Function, BuildInfo]] = {}
+_LOCK = threading.Lock()
+
+
+def clear_memory_cache() -> None:
+    """Forget the libraries loaded in this process (the disk cache stays)."""
+    with _LOCK:
+        _MEMORY.clear()
+
+
+def source_of(f: ca.Function) -> str:
+    """The C source CasADi generates for ``f`` (with its helpers, no header, no main)."""
+    cg = ca.CodeGenerator(f.name() + ".c")
+    cg.add(f)
+    return cg.dump()
+
+
+def compile_function(f: ca.Function, *, flags=FLAGS, extra_source: str = "") -> tuple[ca.Function, BuildInfo]:
+    """The native version of ``f``, from the cache or compiled now.
+
+    Parameters
+    ----------
+    f : casadi.Function
+        Any CasADi function that supports code generation.
+    flags : sequence of str
+        Compiler flags (part of the cache key).
+    extra_source : str
+        C code appended to the generated source (part of the cache key).
+
+    Returns
+    -------
+    (casadi.Function, BuildInfo)
+        The loaded external function (same inputs and outputs as ``f``) and how it was
+        obtained.
+
+    Raises
+    ------
+    NativeUnavailable
+        No compiler, or the compile failed (the message is one line, with the reason).
+    """
+    found = compiler()
+    if found is None:
+        raise NativeUnavailable(f"no C compiler found ({os.environ.get('SYMFORM_CC', 'gcc')!r} is not on PATH)")
+    cc, version = found
+    t0 = time.perf_counter()
+    src = source_of(f) + extra_source
+    t_gen = time.perf_counter() - t0
+    h = hashlib.sha256()
+    for part in (version, " ".join(flags), ca.__version__, f.name(), src):
+        h.update(part.encode())
+        h.update(b"\0")
+    key = h.hexdigest()
+    with _LOCK:
+        if key in _MEMORY:
+            fun, info = _MEMORY[key]
+            return fun, BuildInfo(key, info.library, True, t_gen, 0.0, 0.0, len(src))
+    folder = cache_dir()
+    lib = folder / f"{key[:32]}.so"
+    t_comp = 0.0
+    cached = lib.exists()
+    if not cached:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise NativeUnavailable(f"cannot create the cache folder {folder}: {exc.strerror}") from None
+        t1 = time.perf_counter()
+        _build(cc, src, lib, flags, folder)
+        t_comp = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    try:
+        fun = ca.external(f.name(), str(lib))
+    except RuntimeError as exc:
+        raise NativeUnavailable(f"cannot load {lib}: {str(exc).strip().splitlines()[-1][:200]}") from None
+    info = BuildInfo(key, lib, cached, t_gen, t_comp, time.perf_counter() - t2, len(src))
+    with _LOCK:
+        _MEMORY[key] = (fun, info)
+    return fun, info
+
+
+def _build(cc: str, src: str, lib: Path, flags, folder: Path) -> None:
+    """Compile ``src`` into ``lib`` atomically (temporary names, then a rename)."""
+    with tempfile.TemporaryDirectory(prefix="build-", dir=folder) as tmp:
+        c_file = Path(tmp) / "fun.c"
+        c_file.write_text(src)
+        out = Path(tmp) / "fun.so"
+        try:
+            proc = subprocess.run([cc, *flags, str(c_file), "-o", str(out), "-lm"],
+                                  capture_output=True, text=True, timeout=COMPILE_TIMEOUT)
+        except subprocess.TimeoutExpired:
+            raise NativeUnavailable(f"the compile took more than {COMPILE_TIMEOUT} s and was abandoned") from None
+        except OSError as exc:
+            raise NativeUnavailable(f"cannot run the compiler {cc}: {exc.strerror}") from None
+        if proc.returncode != 0:
+            first = next((ln for ln in proc.stderr.splitlines() if "error" in ln), proc.stderr.strip()[:200])
+            raise NativeUnavailable(f"the compiler failed on the generated C: {first.strip()[:200]}")
+        os.replace(out, lib)
+
+
+# ---------------------------------------------------------------------- the loop in C
+_LOOP_C = r"""
+/* ---- symform: the chunk repeated n times (a mapaccum in C, the count given at run time) ---- */
+#include <stdlib.h>
+#include <math.h>
+CASADI_SYMBOL_EXPORT long long symform_loop_n_out(void) { return (long long) @NAME@_n_out(); }
+/* y0: the first input; out[k]: n rows of stride[k] (k = 0: the fed-back output); returns the
+   number of repetitions done (n, or fewer when output 0 became non-finite), -1 on failure. */
+CASADI_SYMBOL_EXPORT long long symform_loop(const casadi_real* y0, long long n, casadi_real** out,
+                                            const long long* stride) {
+  casadi_int sz_arg, sz_res, sz_iw, sz_w, k, nout = @NAME@_n_out();
+  long long c, q;
+  const casadi_real** arg; casadi_real** res; casadi_int* iw; casadi_real* w;
+  if (@NAME@_work(&sz_arg, &sz_res, &sz_iw, &sz_w)) return -1;
+  arg = (const casadi_real**) malloc(sizeof(casadi_real*) * (sz_arg > 1 ? sz_arg : 1));
+  res = (casadi_real**) malloc(sizeof(casadi_real*) * (sz_res > nout ? sz_res : nout));
+  iw = (casadi_int*) malloc(sizeof(casadi_int) * (sz_iw > 1 ? sz_iw : 1));
+  w = (casadi_real*) malloc(sizeof(casadi_real) * (sz_w > 1 ? sz_w : 1));
+  if (!arg || !res || !iw || !w) { free(arg); free(res); free(iw); free(w); return -1; }
+  for (c = 0; c < n; ++c) {
+    arg[0] = c == 0 ? y0 : out[0] + (c - 1) * stride[0];
+    for (k = 0; k < nout; ++k) res[k] = out[k] + c * stride[k];
+    if (@NAME@(arg, res, iw, w, 0)) { c = -1; break; }
+    for (q = 0; q < stride[0]; ++q) if (!isfinite(res[0][q])) break;
+    if (q < stride[0]) { ++c; break; }
+  }
+  free(arg); free(res); free(iw); free(w);
+  return c;
+}
+"""
+
+
+class NativeLoop:
+    """A compiled function ``y -> (y_next, out_1, ...)`` and a C loop that repeats it.
+
+    The loop is the compiled counterpart of ``f.mapaccum(n)`` with the repetition count a
+    run-time argument, so one library serves every horizon. It writes straight into the
+    caller's arrays and releases the GIL while it runs (a ctypes call), so threads can run
+    simulations side by side.
+
+    Attributes
+    ----------
+    function : casadi.Function
+        ``f`` itself, compiled (a :func:`casadi.external`), usable in CasADi graphs.
+    info : BuildInfo
+    """
+
+    def __init__(self, function: ca.Function, info: BuildInfo, sizes: tuple[int, ...]):
+        self.function = function
+        self.info = info
+        self.sizes = sizes
+        lib = ctypes.CDLL(str(info.library))
+        self._loop = lib.symform_loop
+        self._loop.restype = ctypes.c_longlong
+        self._loop.argtypes = [ctypes.c_void_p, ctypes.c_longlong, ctypes.POINTER(ctypes.c_void_p),
+                               ctypes.POINTER(ctypes.c_longlong)]
+        self._lib = lib
+
+    def run(self, y0: np.ndarray, n: int, outs: list[np.ndarray] | None = None) -> tuple[int, list[np.ndarray]]:
+        """Repeat ``n`` times from ``y0``; returns ``(repetitions done, [array (n, size_k) per output])``.
+
+        Fewer than ``n`` repetitions are done when output 0 (the fed-back state) stops being
+        finite: the rows after that are left as they were (zeros when allocated here).
+        """
+        y0 = np.ascontiguousarray(y0, dtype=float)
+        if y0.shape != (self.sizes[0],):
+            raise ValueError(f"y0: expected shape ({self.sizes[0]},), received {y0.shape}")
+        if outs is None:
+            outs = [np.zeros((n, s)) for s in self.sizes]
+        for a, s in zip(outs, self.sizes):
+            if a.shape != (n, s) or a.dtype != np.float64 or not a.flags.c_contiguous:
+                raise ValueError(f"outputs: expected C-contiguous float64 arrays of shape ({n}, {s})")
+        ptrs = (ctypes.c_void_p * len(outs))(*[a.ctypes.data for a in outs])
+        strides = (ctypes.c_longlong * len(outs))(*self.sizes)
+        done = self._loop(y0.ctypes.data, int(n), ptrs, strides)
+        if done < 0:
+            raise NativeUnavailable(f"the compiled function {self.function.name()!r} failed to evaluate")
+        return int(done), outs
+
+
+def compile_loop(f: ca.Function, *, flags=FLAGS) -> NativeLoop:
+    """Compile ``f: (y) -> (y_next, ...)`` (dense outputs, ``y_next`` the size of ``y``) with its C loop.
+
+    Raises
+    ------
+    NativeUnavailable
+        As :func:`compile_function`; also when ``f`` does not have that form.
+    """
+    if f.n_in() != 1 or f.n_out() < 1 or f.nnz_in(0) != f.nnz_out(0):
+        raise NativeUnavailable(f"compile_loop: expected a function (y) -> (y_next, ...) with y_next like y, "
+                                f"received {f}")
+    for k in range(f.n_out()):
+        if not f.sparsity_out(k).is_dense():
+            raise NativeUnavailable(f"compile_loop: output {f.name_out(k)!r} of {f.name()!r} must be dense")
+    fun, info = compile_function(f, flags=flags, extra_source=_LOOP_C.replace("@NAME@", f.name()))
+    return NativeLoop(fun, info, tuple(int(f.nnz_out(k)) for k in range(f.n_out())))
