@@ -43,10 +43,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .errors import AlgebraicLoopError, ParameterError
+from .errors import AlgebraicLoopError, ParameterError, ProblemList, Text, real_array
 from .graph import Topology
 from .law import DroneLaw, Gains, LawConfig, SIGNALS
-from .layout import Block, FormationLayout
+from .layout import AXES, Block, FormationLayout
 from .model import Disturbance, DroneParams, Leader
 from .observer import DifferentiatorConfig
 
@@ -99,10 +99,19 @@ class Formation:
 
     def __init__(self, topology: Topology, drones, gains, leader: Leader, disturbance: Disturbance,
                  law: LawConfig, differentiator: DifferentiatorConfig):
-        n = topology.n
+        p = ProblemList("formation")
+        for name, value, cls in (("topology", topology, Topology), ("leader", leader, Leader),
+                                 ("disturbance", disturbance, Disturbance), ("law", law, LawConfig),
+                                 ("differentiator", differentiator, DifferentiatorConfig)):
+            if not isinstance(value, cls):
+                p.add(name, f"a {cls.__module__}.{cls.__name__}", Text(type(value).__name__))
+        n = topology.n if isinstance(topology, Topology) else 0
+        drones = _per_drone("drones", drones, n, DroneParams, p)
+        gains = _per_drone("gains", gains, n, Gains, p)
+        p.raise_if_any(ParameterError)
         self.topology = topology
-        self.drones = _per_drone("drones", drones, n, DroneParams)
-        self.gains = _per_drone("gains", gains, n, Gains)
+        self.drones = drones
+        self.gains = gains
         self.leader = leader
         self.disturbance = disturbance
         self.config = law
@@ -430,8 +439,24 @@ class Formation:
 
         Auxiliary states start at 0; observer states follow :attr:`LawConfig.observer_init`.
         """
-        theta = np.broadcast_to(np.asarray(theta, dtype=float), (self.n, 3))
-        omega = np.broadcast_to(np.asarray(omega, dtype=float), (self.n, 3))
+        p = ProblemList("initial state")
+        arrays = {}
+        for name, v in (("theta", theta), ("omega", omega)):
+            arr, why = real_array(v)
+            if arr is None:
+                p.add(name, f"a number, 3 numbers or ({self.n}, 3) real numbers, {why}", v)
+                continue
+            try:
+                arr = np.broadcast_to(arr, (self.n, 3))
+            except ValueError:
+                p.add(name, f"a number, 3 numbers or an array of shape ({self.n}, 3)", Text(f"shape {arr.shape}"))
+                continue
+            if not np.all(np.isfinite(arr)):
+                bad = [f"drone {i + 1} {AXES[k]}" for i, k in zip(*np.nonzero(~np.isfinite(arr)))]
+                p.add(name, "finite numbers", Text("non-finite at " + ", ".join(bad[:10])))
+            arrays[name] = arr
+        p.raise_if_any(ParameterError)
+        theta, omega = arrays["theta"], arrays["omega"]
         x0 = self.layout.pack({"theta": theta, "omega": omega})
         if self.config.observer and self.config.observer_init == "consistent":
             sig = np.array(self.rhs(x0, t0)[1]).ravel()
@@ -521,15 +546,20 @@ def _sparse(M: np.ndarray) -> ca.DM:
     return ca.DM(sp, M[r, c].astype(float))
 
 
-def _per_drone(name, value, n, cls):
+def _per_drone(name, value, n, cls, problems: ProblemList):
+    """One ``cls`` for every drone, or one each; problems are gathered, not raised."""
     if isinstance(value, cls):
         return (value,) * n
-    value = tuple(value)
+    try:
+        value = tuple(value)
+    except TypeError:
+        problems.add(name, f"a {cls.__name__} or a sequence of them", Text(type(value).__name__))
+        return ()
     if len(value) == 1:
-        return value * n
+        value = value * n
     if len(value) != n:
-        raise ParameterError(f"{name}: expected one {cls.__name__} or {n} (one per drone), received {len(value)}")
+        problems.add(name, f"one {cls.__name__} or {n} (one per drone)", Text(f"{len(value)}"))
     for i, v in enumerate(value):
         if not isinstance(v, cls):
-            raise ParameterError(f"{name}[{i + 1}]: expected a {cls.__name__}, received {type(v).__name__}")
+            problems.add(f"{name}[{i + 1}]", f"a {cls.__name__}", Text(type(v).__name__))
     return value

@@ -130,6 +130,13 @@ def plain(value):
 _MAX_SHOWN = 400  # longest repr of a received value quoted in a message
 
 
+class Text(str):
+    """A description of what was received, shown as is (not quoted) in problem lists."""
+
+    def __repr__(self) -> str:
+        return str(self)
+
+
 class ProblemList:
     """Collect validation problems, then raise them together.
 

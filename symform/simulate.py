@@ -37,7 +37,7 @@ import casadi as ca
 import numpy as np
 
 from . import __version__, native
-from .errors import IntegrationError, ParameterError, ProblemList, ResultFileError
+from .errors import IntegrationError, ParameterError, ProblemList, ResultFileError, SymformTypeError
 from .layout import FormationLayout
 from .metrics import AGG_BLOCK, accumulator, initial_aggregate
 
@@ -63,15 +63,18 @@ NATIVE_EXPAND_UP_TO = 8
 def check_time_grid(dt, horizon, sample_every) -> int:
     """Validate the time grid; return the number of steps."""
     p = ProblemList("time grid")
-    ok = True
     for name, v in (("dt", dt), ("horizon", horizon)):
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not np.isfinite(v) or v <= 0:
+        try:
+            finite = not isinstance(v, bool) and isinstance(v, (int, float, np.integer, np.floating)) \
+                and math.isfinite(float(v))
+        except OverflowError:
+            finite = False
+        if not finite or v <= 0:
             p.add(name, "a positive finite number of seconds", v)
-            ok = False
     if isinstance(sample_every, bool) or not isinstance(sample_every, (int, np.integer)) or sample_every < 1:
         p.add("sample_every", "a positive integer (steps per stored sample)", sample_every)
-        ok = False
     p.raise_if_any(ParameterError)
+    dt, horizon = float(dt), float(horizon)
     if dt > horizon:
         p.add("dt", f"a step no larger than the horizon ({horizon:g} s)", dt)
         p.raise_if_any(ParameterError)
@@ -81,7 +84,6 @@ def check_time_grid(dt, horizon, sample_every) -> int:
     elif n % sample_every:
         p.add("sample_every", f"a divisor of the number of steps ({n})", sample_every)
     p.raise_if_any(ParameterError)
-    del ok
     return n
 
 
@@ -121,22 +123,49 @@ def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int
     -------
     SimulationResult
     """
+    from .closedloop import Formation
+    from .errors import Text, real_array
+
+    if not isinstance(formation, Formation):
+        raise SymformTypeError(f"formation: expected a symform.closedloop.Formation, received "
+                               f"{type(formation).__name__}")
+    p = ProblemList("simulation request")
     if method not in METHODS:
-        raise ParameterError(f"method: expected one of {', '.join(map(repr, METHODS))}, received {method!r}")
+        p.add("method", "one of " + ", ".join(map(repr, METHODS)), method)
+    try:
+        n_steps = check_time_grid(dt, horizon, sample_every)
+    except ParameterError as exc:
+        p.items += [line.strip()[2:] for line in str(exc).splitlines()[1:]]
+        n_steps = None
+    if x0 is not None:
+        arr, why = real_array(x0)
+        if arr is None:
+            p.add("x0", f"a flat state of {formation.layout.size} real numbers, {why}", x0)
+        else:
+            x0 = arr.ravel()
+            if x0.shape != (formation.layout.size,):
+                p.add("x0", f"a flat state of length {formation.layout.size} ({formation.n} drones x "
+                      f"{formation.layout.block.size})", Text(f"shape {arr.shape}"))
+            else:
+                labels = formation.layout.labels()
+                bad = np.nonzero(~np.isfinite(x0))[0]
+                if len(bad):
+                    p.add("x0", "finite initial conditions",
+                          Text(", ".join(f"{labels[k]} = {x0[k]}" for k in bad[:10])))
+    p.raise_if_any(ParameterError)
     backend = resolve_backend(backend)
-    n_steps = check_time_grid(dt, horizon, sample_every)
     n_chunks = n_steps // sample_every
     if x0 is None:
         x0 = formation.initial_state(np.zeros((formation.n, 3)), np.zeros((formation.n, 3)))
-    x0 = np.asarray(x0, dtype=float).ravel()
-    if x0.shape != (formation.layout.size,):
-        raise ParameterError(f"x0: expected a flat state of length {formation.layout.size} "
-                             f"({formation.n} drones x {formation.layout.block.size}), received shape {x0.shape}")
-    bad = np.nonzero(~np.isfinite(x0))[0]
-    if len(bad):
-        labels = formation.layout.labels()
-        raise ParameterError("x0: expected finite initial conditions, received "
-                             + ", ".join(f"{labels[k]} = {x0[k]}" for k in bad[:10]))
+    if method in ("rk4", "euler"):
+        from .stability import step_limit
+        from .errors import StabilityWarning
+
+        lim = step_limit(formation.topology, formation.gains, method, antisat=formation.config.antisat)
+        if dt > lim.dt_max:
+            import warnings
+
+            warnings.warn(lim.message(dt), StabilityWarning, stacklevel=2)
     wall = _time.perf_counter()
     if method == "cvodes":
         data = _run_cvodes(formation, x0, dt, horizon, sample_every, n_chunks)
@@ -148,6 +177,7 @@ def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int
         "protocol": formation.config.name, "law": _law_dict(formation.config), "method": method,
         "dt": float(dt), "horizon": float(horizon), "sample_every": int(sample_every),
         "steps": int(n_steps), "wall_time_s": wall, "loop_sweeps": formation.sweeps,
+        "loop_method": formation.loop_method,
         "backend": data.get("backend", "vm"),
         "symform_version": __version__, "casadi_version": ca.__version__,
         "u_lower": formation.bounds()[0].tolist(), "u_upper": formation.bounds()[1].tolist(),
@@ -560,11 +590,8 @@ class SimulationResult:
     # -------------------------------------------------------------- files
     def save(self, path: str | Path) -> tuple[Path, Path]:
         """Write ``path.npz`` (arrays) and ``path.json`` (metadata and layouts), atomically."""
-        path = Path(path)
-        if path.suffix in (".npz", ".json"):
-            path = path.with_suffix("")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        npz, js = path.with_suffix(".npz"), path.with_suffix(".json")
+        npz, js = _paths(path)
+        npz.parent.mkdir(parents=True, exist_ok=True)
         tmp = npz.with_name(npz.name + ".tmp")
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, time=self.time, x=self.x, signals=self.signals,
@@ -581,10 +608,8 @@ class SimulationResult:
     @classmethod
     def load(cls, path: str | Path) -> "SimulationResult":
         """Read a result written by :meth:`save`."""
-        path = Path(path)
-        if path.suffix in (".npz", ".json"):
-            path = path.with_suffix("")
-        npz, js = path.with_suffix(".npz"), path.with_suffix(".json")
+        npz, js = _paths(path)
+        path = npz.with_name(npz.name[:-4])
         for p in (npz, js):
             if not p.exists():
                 raise ResultFileError(f"cannot load result {path}: expected {npz.name} and {js.name}, "
@@ -616,6 +641,13 @@ class SimulationResult:
         np.savetxt(tmp, np.hstack(cols), delimiter=",", header=",".join(labels), comments="", fmt="%.17g")
         tmp.replace(path)
         return path
+
+
+def _paths(path) -> tuple[Path, Path]:
+    """``run`` or ``run.npz`` or ``run.json`` -> (``run.npz``, ``run.json``); dots elsewhere in the name are kept."""
+    path = Path(path)
+    stem = path.name[:-4] if path.name.endswith(".npz") else path.name[:-5] if path.name.endswith(".json") else path.name
+    return path.with_name(stem + ".npz"), path.with_name(stem + ".json")
 
 
 def _json_default(o):

@@ -17,6 +17,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from symform.errors import StabilityWarning
+
 from conftest import ROOT
 from symform import graph, law, metrics, model, native, observer, scenario, simulate as sim_mod
 from symform.closedloop import Formation
@@ -117,7 +119,7 @@ def test_divergence_is_reported_alike_and_the_compiled_loop_stops_early():
     x0 = F.initial_state(0.1, 0)
     errs = {}
     for backend in ("native", "vm"):
-        with pytest.raises(IntegrationError) as e:
+        with pytest.raises(IntegrationError) as e, pytest.warns(StabilityWarning):
             simulate(F, x0, dt=1e-2, horizon=5.0, sample_every=1, backend=backend)
         errs[backend] = e.value
     assert str(errs["native"]) == str(errs["vm"])

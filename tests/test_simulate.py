@@ -9,7 +9,7 @@ from scipy.integrate import solve_ivp
 
 from symform import graph, law, metrics, model, observer, scenario
 from symform.closedloop import Formation
-from symform.errors import IntegrationError, ParameterError, ResultFileError
+from symform.errors import IntegrationError, ParameterError, ResultFileError, StabilityWarning
 from symform.simulate import SimulationResult, simulate
 
 WIDE = model.DroneParams(inertia=[6.23e-3, 6.23e-3, 1.12e-3], u_lower=[-1e6] * 3, u_upper=[1e6] * 3)
@@ -195,7 +195,7 @@ def test_bad_initial_states_are_refused():
 def test_divergence_names_time_and_signal_and_keeps_what_was_computed():
     """dt = 1e-2 with K = 500: |lambda| dt ~ 5 > 2.8, outside RK4's stability region."""
     F = formation("COM", drone=WIDE)
-    with pytest.raises(IntegrationError) as e:
+    with pytest.raises(IntegrationError) as e, pytest.warns(StabilityWarning, match="exceeds the stability limit"):
         simulate(F, F.initial_state(0.1, 0), dt=1e-2, horizon=5.0, sample_every=1)
     msg = str(e.value)
     assert "diverged" in msg and "t = " in msg and "[" in msg and "smaller dt" in msg

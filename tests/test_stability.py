@@ -153,12 +153,16 @@ def test_limit_separates_stable_from_diverging_runs(method):
     peaks = {}
     for factor in (0.97, 1.03):
         dt = factor * lim.dt_max
-        try:
-            res = sim_mod.simulate(formation, x0, dt=dt, horizon=600 * dt, sample_every=600, method=method,
-                                   backend="vm")
-            peaks[factor] = float(np.max(np.abs(res.state("theta")[-1])))
-        except IntegrationError:
-            peaks[factor] = math.inf
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                res = sim_mod.simulate(formation, x0, dt=dt, horizon=600 * dt, sample_every=600, method=method,
+                                       backend="vm")
+                peaks[factor] = float(np.max(np.abs(res.state("theta")[-1])))
+            except IntegrationError:
+                peaks[factor] = math.inf
+        # simulate() itself warns exactly when the step is outside the region
+        assert any(w.category is StabilityWarning for w in caught) == (factor > 1)
     # 600 steps at 3 % inside the region: |R| <= 0.86 per step (rk4), so theta decays far below 0.1;
     # 3 % outside: |R| >= 1.06 per step, so it grows by more than 1e15 (or overflows)
     assert peaks[0.97] < 1e-6
