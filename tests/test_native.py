@@ -17,12 +17,10 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from symform.errors import StabilityWarning
-
-from conftest import ROOT
+from conftest import ROOT, hand_rk4
 from symform import graph, law, metrics, model, native, observer, scenario, simulate as sim_mod
 from symform.closedloop import Formation
-from symform.errors import IntegrationError, ParameterError
+from symform.errors import IntegrationError, ParameterError, StabilityWarning
 from symform.simulate import NativeFallbackWarning, simulate
 
 pytestmark = pytest.mark.skipif(not native.available(), reason="no C compiler: the compiled path cannot be tested")
@@ -83,20 +81,6 @@ def test_compiled_metrics_equal_vm_metrics_over_two_seconds():
 
 
 # ------------------------------------------------------------------ the fused step is RK4
-def hand_rk4(F, x0, dt, n):
-    f = lambda x, t: np.array(F.rhs(x, t)[0]).ravel()  # noqa: E731
-    x, out = np.array(x0, float), [np.array(x0, float)]
-    for k in range(n):
-        t = k * dt
-        k1 = f(x, t)
-        k2 = f(x + dt / 2 * k1, t + dt / 2)
-        k3 = f(x + dt / 2 * k2, t + dt / 2)
-        k4 = f(x + dt * k3, t + dt)
-        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        out.append(x)
-    return np.array(out)
-
-
 @pytest.mark.parametrize("topo", [
     graph.from_edges([(0, 1, 0.7), (0, 3, 2.0), (1, 2, 1.5), (3, 2, 0.4), (2, 4, 0.9), (1, 4, 0.3)], 4),  # levels {1,3},{2},{4}
     graph.ring(4),                                   # a cycle: Jacobi sweeps

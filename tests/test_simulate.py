@@ -5,6 +5,8 @@ import json
 
 import numpy as np
 import pytest
+
+from conftest import hand_rk4
 from scipy.integrate import solve_ivp
 
 from symform import graph, law, metrics, model, observer, scenario
@@ -21,21 +23,6 @@ def formation(protocol="SIDO", drone=model.PAPER_DRONE, topo=None, gains=law.PAP
                      cfg, observer.PAPER_DIFFERENTIATOR)
 
 
-def numpy_rk4(F, x0, dt, n):
-    """Hand-rolled RK4 over the formation's right-hand side, stepping from Python."""
-    f = lambda x, t: np.array(F.rhs(x, t)[0]).ravel()  # noqa: E731
-    x, out = np.array(x0, float), [np.array(x0, float)]
-    for k in range(n):
-        t = k * dt
-        k1 = f(x, t)
-        k2 = f(x + dt / 2 * k1, t + dt / 2)
-        k3 = f(x + dt / 2 * k2, t + dt / 2)
-        k4 = f(x + dt * k3, t + dt)
-        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        out.append(x)
-    return np.array(out)
-
-
 @pytest.mark.parametrize("protocol", ["SIDO", "COM"])
 def test_one_call_rk4_equals_a_hand_rolled_rk4(protocol):
     """The folded/mapaccum'd step takes exactly the steps it claims (TRAPS: integrator('rk') does not)."""
@@ -43,7 +30,7 @@ def test_one_call_rk4_equals_a_hand_rolled_rk4(protocol):
     x0 = F.initial_state(0, 0)
     dt, n = 1e-4, 300
     res = simulate(F, x0, dt=dt, horizon=n * dt, sample_every=10)
-    ref = numpy_rk4(F, x0, dt, n)[::10]
+    ref = hand_rk4(F, x0, dt, n)[::10]
     assert res.x.shape == ref.shape
     # same operations in the same order on the same doubles: agreement to round-off
     assert np.allclose(res.x, ref, rtol=1e-12, atol=1e-14)
