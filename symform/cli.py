@@ -6,7 +6,10 @@
     symform scenario list
 
 Errors in the user's input print one clear message and exit with status 2; nothing already
-written is removed.
+written is removed. A run that diverges or leaves its envelope (``[simulation] envelope``)
+prints why, keeps what it computed (``..._partial.npz/json``) and the command exits with
+status 1. Ctrl-C exits with status 130 and lists the files of the runs that had finished:
+each run is saved as soon as it finishes, and every file is written atomically.
 """
 from __future__ import annotations
 
@@ -19,6 +22,7 @@ import warnings
 from pathlib import Path
 
 from .errors import StabilityWarning, SymformError
+from .fileio import write_text
 
 __all__ = ["main"]
 
@@ -45,7 +49,7 @@ def _cmd_report(args) -> int:
 
 def _cmd_simulate(args) -> int:
     from . import scenario as scn
-    from .study import run_protocols
+    from .study import RunsInterrupted, run_protocols
 
     sc = scn.load(args.config)
     names = args.protocol or [c.name for c in sc.protocols]
@@ -54,22 +58,40 @@ def _cmd_simulate(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     _say(f"simulating scenario {sc.name!r}: {', '.join(names)} ({sc.sim.steps} steps each)")
-    runs = run_protocols(sc, omega_dot=args.omega_dot, protocols=names, progress=_say)
-    summary = {}
-    for name, run in runs.items():
-        stem = out / _file_stem(f"{sc.name}_{name}_{run.omega_dot}")
+    kept: list[str] = []
+    failed: list[str] = []
+
+    def stem_of(name: str, mode: str) -> Path:
+        return out / _file_stem(f"{sc.name}_{name}_{mode}")
+
+    def save(run) -> None:                 # each run as soon as it finishes (Ctrl-C keeps them)
+        stem = stem_of(run.protocol, run.omega_dot)
         npz, js = run.result.save(stem)
         files = [str(npz), str(js)]
         if args.csv:
             files.append(str(run.result.to_csv(stem.with_name(stem.name + ".csv"))))
         mpath = stem.with_name(stem.name + "_metrics.json")
-        tmp = mpath.with_name(mpath.name + ".tmp")
-        tmp.write_text(json.dumps(run.metrics.to_dict(), indent=1) + "\n")
-        tmp.replace(mpath)
+        write_text(mpath, json.dumps(run.metrics.to_dict(), indent=1) + "\n")
         files.append(str(mpath))
-        summary[name] = files
+        kept.extend(files)
         _say(f"  wrote {', '.join(files)}")
-    return 0
+
+    def failure(name: str, exc) -> None:   # a diverged run: say why, keep what it computed
+        failed.append(name)
+        print(f"symform simulate: error: {name}: {exc}", file=sys.stderr, flush=True)
+        if getattr(exc, "result", None) is not None:
+            mode = exc.result.meta.get("law", {}).get("omega_dot", args.omega_dot or sc.law.omega_dot)
+            stem = stem_of(name, mode)
+            npz, js = exc.result.save(stem.with_name(stem.name + "_partial"))
+            kept.extend([str(npz), str(js)])
+            _say(f"  wrote what {name} computed before it stopped: {npz}, {js}")
+
+    try:
+        run_protocols(sc, omega_dot=args.omega_dot, protocols=names, progress=_say, on_done=save, on_error=failure)
+    except RunsInterrupted as exc:
+        exc.kept = list(kept)
+        raise
+    return 1 if failed else 0
 
 
 def _cmd_scenario(args) -> int:
@@ -130,7 +152,8 @@ EXTENSIONS = ("symform.verify.cli", "symform.codegen.cli")
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the ``symform`` command; returns the exit status (0, 2 for bad input, 130 when interrupted).
+    """Run the ``symform`` command; returns the exit status (0; 1 when a run diverged or left its envelope;
+    2 for bad input; 130 when interrupted).
 
     Parameters
     ----------
@@ -151,8 +174,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def _show_warning(command: str, default):
     """A ``warnings.showwarning`` printing symform's own warnings as one line, without a source line."""
+    from .faults import UnreachableWarning
+
     def show(message, category, filename, lineno, file=None, line=None):
-        if issubclass(category, StabilityWarning):
+        if issubclass(category, (StabilityWarning, UnreachableWarning)):
             print(f"symform {command}: warning: {message}", file=sys.stderr, flush=True)
         else:
             default(message, category, filename, lineno, file, line)
@@ -168,9 +193,18 @@ def _run(args, t0: float) -> int:
     except OSError as exc:  # e.g. --out names an existing file, or a directory that cannot be written
         print(f"symform {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        kept = list(getattr(exc, "kept", []) or [])
+        finished = list(getattr(exc, "finished", {}) or {})
         print(f"symform {args.command}: interrupted after {time.perf_counter() - t0:.0f} s; "
-              "files written before the interruption are complete and kept", file=sys.stderr)
+              "files written before the interruption are complete and kept (every file is written to a "
+              "temporary name and renamed into place)", file=sys.stderr)
+        if finished:
+            print(f"symform {args.command}: runs that finished: {', '.join(finished)}", file=sys.stderr)
+        for path in kept:
+            print(f"symform {args.command}: kept {path}", file=sys.stderr)
+        if not kept:
+            print(f"symform {args.command}: no file was written by this command", file=sys.stderr)
         return 130
 
 

@@ -50,7 +50,7 @@ from .layout import AXES, Block, FormationLayout
 from .model import Disturbance, DroneParams, Leader
 from .observer import DifferentiatorConfig
 
-__all__ = ["Formation", "SIGNAL_BLOCK", "SHARED_SIGNALS"]
+__all__ = ["Formation", "SIGNAL_BLOCK", "SHARED_SIGNALS", "FAULT_SIGNAL_BLOCK"]
 
 #: Per-drone output signals of the closed loop: the law's signals plus the two errors the
 #: paper's tables use.
@@ -58,11 +58,20 @@ SIGNAL_BLOCK = Block([(f.name, f.size, f.doc, f.unit) for f in SIGNALS] + [
     ("track_err", 3, "Theta_i - Theta_0", "rad"),
     ("consistency", 1, "sqrt(sum_j a_ij |Theta_i - Theta_j|^2)", "rad"),
 ])
+def _fault_signal_block() -> Block:
+    from .faults import FAULT_SIGNALS
+
+    return Block([(f.name, f.size, f.doc, f.unit) for f in SIGNAL_BLOCK] + list(FAULT_SIGNALS))
+
+
 SHARED_SIGNALS = Block([
     ("theta0", 3, "leader attitude Theta_0", "rad"),
     ("dtheta0", 3, "leader rate Theta_0'", "rad/s"),
     ("loop_residual", 1, "max |U - (q + g s_domega(U))| of the algebraic-loop solve", "N m"),
 ])
+
+#: Per-drone signals of a formation with faults: :data:`SIGNAL_BLOCK` and :data:`symform.faults.FAULT_SIGNALS`.
+FAULT_SIGNAL_BLOCK = _fault_signal_block()
 
 FIXED_POINT_TOL = 1e-15
 MAX_SWEEPS = 2000
@@ -80,6 +89,13 @@ class Formation:
     disturbance : Disturbance
     law : LawConfig
     differentiator : DifferentiatorConfig
+    faults : sequence of faults or FaultSchedule, optional
+        Faults in flight (:mod:`symform.faults`). Without them (the default) the formation is
+        exactly the fault-free one. With them, :meth:`drone_kernel` is the fault kernel
+        (:func:`symform.faults.fault_kernel`), the coupling uses the time-varying weights
+        (:meth:`fault_couple`), the signals gain :data:`symform.faults.FAULT_SIGNALS`, and the
+        formation is simulated by the fixed-step methods of :mod:`symform.simulate`, which hold
+        the fault state (delay line, attitude hold) between steps.
 
     Attributes
     ----------
@@ -94,11 +110,14 @@ class Formation:
         graphs the levels after the first (the longest path), which the level-by-level
         solve replaces exactly; 0 when there is no loop.
     loop_method : str
-        ``"none"``, ``"levels"`` (acyclic) or ``"jacobi"`` (cycles).
+        ``"none"``, ``"levels"`` (acyclic) or ``"jacobi"`` (cycles); with a delay fault
+        ``"delayed"`` (the delayed accelerations are known: no loop).
+    faults : FaultSchedule or None
+        The fault schedule (``None``: no faults).
     """
 
     def __init__(self, topology: Topology, drones, gains, leader: Leader, disturbance: Disturbance,
-                 law: LawConfig, differentiator: DifferentiatorConfig):
+                 law: LawConfig, differentiator: DifferentiatorConfig, faults=()):
         p = ProblemList("formation")
         for name, value, cls in (("topology", topology, Topology), ("leader", leader, Leader),
                                  ("disturbance", disturbance, Disturbance), ("law", law, LawConfig),
@@ -118,10 +137,14 @@ class Formation:
         self.differentiator = differentiator
         self.law = DroneLaw(law, differentiator)
         self.layout = FormationLayout(self.law.state, n)
-        self.signal_layout = FormationLayout(SIGNAL_BLOCK, n, SHARED_SIGNALS)
         self.param_matrix = np.column_stack([
             self.law.param_vector(self.drones[i], self.gains[i], topology.in_degree[i], topology.pinning[i])
             for i in range(n)])
+        self.faults = _schedule(faults, topology)
+        if self.faults is not None:
+            self._init_faults()
+            return
+        self.signal_layout = FormationLayout(SIGNAL_BLOCK, n, SHARED_SIGNALS)
         self.sweeps, self.contraction = self._loop_plan()
         if self.sweeps == 0:
             self.loop_method = "none"
@@ -273,6 +296,9 @@ class Formation:
         below it, Gauss-Seidel in topological order, no iteration); with cycles by the Jacobi
         sweeps of the module docstring.
         """
+        if self.faults is not None:
+            raise ParameterError("couple: this formation has faults; its coupling is fault_couple (time-varying "
+                                 "weights, noise, delay), which symform.simulate uses")
         plan = self._plan
         Xb = self.to_blocks(X)
         extra_b = [self.to_blocks(e) for e in extra]
@@ -414,6 +440,269 @@ class Formation:
         return outs + [residual]
 
 
+    # ------------------------------------------------------------------ faults
+    def _init_faults(self) -> None:
+        """The fault-time pieces: signal layout, kernels, the loop plan on the union graph, the rhs."""
+        from . import faults as fl
+
+        n, sch = self.n, self.faults
+        self.signal_layout = FormationLayout(FAULT_SIGNAL_BLOCK, n, SHARED_SIGNALS)
+        P = self.param_matrix
+        varying = np.nonzero(np.any(P != P[:, :1], axis=1))[0]
+        pr = self.law.params
+        fixed = set(range(pr.slice("deg").start, pr.slice("deg").stop)) | set(range(pr.slice("b").start,
+                                                                                    pr.slice("b").stop))
+        self.param_rows = varying
+        self.fault_param_rows = np.array([r for r in varying if r not in fixed], dtype=int)
+        self._kernels = (fl.fault_kernel(self, False), fl.fault_kernel(self, True))
+        # how the same-instant loop is solved without a delay (the continuous view uses it with one)
+        if self.config.omega_dot == "none" or not np.any(sch.union):
+            self._coupling, self.sweeps, self.contraction = "none", 0, 0.0
+        elif sch.union_is_acyclic:
+            self._fault_levels = _levels_of(sch.union)
+            self._coupling, self.sweeps, self.contraction = "levels", len(self._fault_levels) - 1, 0.0
+        else:
+            self._coupling = "jacobi"
+            self.sweeps, self.contraction = self._fault_jacobi_plan()
+        self.loop_method = "delayed" if (sch.delay is not None and self._coupling != "none") else self._coupling
+        if self.loop_method == "delayed":
+            self.sweeps = 0
+        self.rhs = self._fault_rhs(signals=True)
+        self.rhs_xdot = self._fault_rhs(signals=False)
+        sch.warn_unreachable()
+
+    def _mode_params(self, mode) -> np.ndarray:
+        """:attr:`param_matrix` with a mode's ``deg`` and ``b`` (``b := 1`` for isolated drones)."""
+        P = self.param_matrix.copy()
+        pr = self.law.params
+        b = mode.pinning.copy()
+        b[list(mode.isolated)] = 1.0
+        P[pr.slice("deg"), :] = mode.in_degree
+        P[pr.slice("b"), :] = b
+        return P
+
+    def _fault_jacobi_plan(self) -> tuple[int, float]:
+        """Jacobi sweeps on a cyclic union graph: the worst contraction rate over the schedule's modes."""
+        n, law = self.n, self.law
+        r = 0.0
+        for mode in self.faults.modes:
+            P = self._mode_params(mode)
+            g = np.abs(np.array(law.u_affine.map(n)(np.zeros((law.state.size, n)), np.zeros((9, n)),
+                                                    np.zeros((9, n)), P)[1]))
+            J = P[law.params.slice("inertia"), :]
+            for k in range(3):
+                M = g[k][:, None] * mode.adjacency * (mode.effectiveness[:, k] / J[k])[None, :]
+                r = max(r, float(np.max(np.abs(np.linalg.eigvals(M)))))
+        if r >= 1.0 - 1e-12:
+            raise AlgebraicLoopError(
+                f"the neighbour-acceleration coupling on the fault schedule's graphs is not a contraction "
+                f"(spectral radius {r:.4g} >= 1 in some mode), so Omega_id' cannot be formed from the same-instant "
+                f"accelerations in mode {self.config.omega_dot!r}; use omega_dot = 'none', or graphs without cycles")
+        sweeps = int(math.ceil(math.log(FIXED_POINT_TOL) / math.log(max(r, 1e-300)))) + 2
+        if sweeps > MAX_SWEEPS:
+            raise AlgebraicLoopError(f"the neighbour-acceleration loop of the fault schedule contracts too slowly "
+                                     f"(spectral radius {r:.6f}: {sweeps} sweeps needed, at most {MAX_SWEEPS})")
+        return sweeps, r
+
+    def fault_couple(self, kernel: ca.Function, X, t, sv: dict, noise=None, hold=None, delayed=None,
+                     extra=()) -> list:
+        """:meth:`couple` for a formation with faults: one formation-wide evaluation of ``kernel``.
+
+        Parameters
+        ----------
+        kernel : casadi.Function
+            ``(x_i, s_to_i, s_domega_i, leader, p_i, t, dyn_i, *extra_i) -> (out_0, tx, ...)``
+            (:func:`symform.faults.fault_kernel` or a stage kernel built around it).
+        X : casadi.MX, shape (state block size, N)
+            True states, drone order.
+        t : casadi.MX
+            Time of this evaluation (s).
+        sv : dict
+            The step's fault quantities (:func:`symform.faults.step_values`).
+        noise : casadi.MX (6, N), optional
+            This step's measurement noise ``[attitude; rates]`` per drone.
+        hold : casadi.MX (3, N), optional
+            The held attitudes (used by isolated drones); default: the measured attitudes.
+        delayed : casadi.MX (9, N), optional
+            With a delay fault: every drone's ``[Theta_m; Omega_m; tx]`` of ``d`` steps ago.
+        extra : sequence of casadi.MX (., N)
+            Further per-drone inputs after ``dyn``.
+
+        Returns
+        -------
+        list
+            Each output of ``kernel`` (one column per drone, drone order), then the residual of
+            the neighbour-acceleration loop (0 unless the union graph has cycles).
+
+        Neighbour sums use the weights in force, ``S = [Theta_m; Omega_m] A(t)^T``, from the
+        measured (noisy) states of this stage, or the delayed data; ``s_domega`` comes from the
+        delayed accelerations, the level-by-level solve on the union graph, or Jacobi sweeps.
+        """
+        from .faults import weight_matrix
+
+        law, n, sch = self.law, self.n, self.faults
+        st = law.state
+        theta, omega = X[st.slice("theta"), :], X[st.slice("omega"), :]
+        Z = noise if noise is not None else ca.MX(ca.DM.zeros(6, n))
+        theta_m, omega_m = theta + Z[:3, :], omega + Z[3:, :]
+        hold = theta_m if hold is None else hold
+        WT = weight_matrix(sch.union, sv["w"]).T                 # WT[j, i] = a_ij(t)
+        src = ca.vertcat(theta_m, omega_m) if delayed is None else delayed[:6, :]
+        S = ca.densify(ca.mtimes(src, WT))                       # [s_theta; s_omega], 6 x N
+        th0, dth0, ddth0 = self.leader.function()(t)
+        lead = ca.vertcat(th0, dth0, ddth0)
+        dyn = ca.vertcat(sv["deg"], sv["b"], sv["iso"], hold, Z, sv["eff"])
+        P = ca.DM(self.param_matrix[self.fault_param_rows, :])
+
+        def call(idx, s_do):
+            f = kernel if len(idx) == 1 else kernel.map(len(idx))
+            cols = None if len(idx) == n else (idx.tolist() if len(idx) > 1 else int(idx[0]))
+            pick = (lambda M: M) if cols is None else (lambda M: M[:, cols])  # noqa: E731
+            return f(pick(X), pick(S), s_do, lead, pick(P), t, pick(dyn),
+                     *[pick(e) for e in extra])
+
+        every = np.arange(n)
+        if delayed is not None or self._coupling == "none":
+            s_do = (ca.densify(ca.mtimes(delayed[6:9, :], WT)) if delayed is not None and self._coupling != "none"
+                    else ca.MX(ca.DM.zeros(3, n)))
+            return list(call(every, s_do)) + [ca.MX(0)]
+        if self._coupling == "jacobi":
+            s_do, residual = self._fault_jacobi(X, S, t, sv, Z, hold, WT, lead)
+            return list(call(every, s_do)) + [residual]
+        W = weight_matrix(sch.union, sv["w"])
+        tx = [ca.MX(ca.DM.zeros(3, 1)) for _ in range(n)]
+        per_level = []
+        for idx in self._fault_levels:
+            TX = ca.horzcat(*tx)
+            s_do = ca.densify(ca.mtimes(TX, W[idx.tolist(), :].T))
+            outs = call(idx, s_do)
+            per_level.append((idx, outs))
+            for c, i in enumerate(idx):
+                tx[int(i)] = outs[1][:, c]
+        order = np.concatenate([idx for idx, _ in per_level])
+        inverse = np.argsort(order).tolist()
+        identity = bool(np.array_equal(order, every))
+        result = []
+        for k in range(kernel.n_out()):
+            M = ca.horzcat(*[outs[k] for _, outs in per_level])
+            result.append(M if identity else M[:, inverse])
+        return result + [ca.MX(0)]
+
+    def _fault_jacobi(self, X, S, t, sv, Z, hold, WT, lead):
+        """Jacobi sweeps on ``U = q + g s_domega(U)`` with the step's weights, hold and effectiveness."""
+        law, n = self.law, self.n
+        st, pr = law.state, law.params
+        parts = []
+        for f in st:
+            blk = X[st.slice(f.name), :]
+            if f.name == "theta":
+                blk = blk + Z[:3, :]
+            elif f.name == "omega":
+                blk = blk + Z[3:, :]
+            parts.append(blk)
+        Xm = ca.vertcat(*parts)
+        iso = sv["iso"]
+        P = ca.MX(ca.DM(self.param_matrix))
+        P[pr.slice("deg"), :] = sv["deg"]
+        P[pr.slice("b"), :] = ca.if_else(iso, ca.DM.ones(1, n), sv["b"])
+        leadn = ca.repmat(lead, 1, n)
+        lead_eff = ca.if_else(ca.repmat(iso, 9, 1), ca.vertcat(hold, ca.MX.zeros(6, n)), leadn)
+        q, g = law.u_affine.map(n)(Xm, ca.vertcat(S, ca.MX.zeros(3, n)), lead_eff, P)
+        J = self.param_matrix[pr.slice("inertia"), :]
+        lo = ca.DM(self.param_matrix[pr.slice("u_lower"), :])
+        hi = ca.DM(self.param_matrix[pr.slice("u_upper"), :])
+        theta, omega = X[st.slice("theta"), :], X[st.slice("omega"), :]
+        if self.config.omega_dot == "exact":
+            d = self.disturbance.function().map(n)(theta, omega, ca.repmat(t, 1, n))
+            base = _coriolis_matrix(omega, J) + d
+            G = ca.DM(1.0 / J) * sv["eff"]
+        else:
+            d_hat = X[st.slice("d_hat"), :] if self.config.observer else ca.MX.zeros(3, n)
+            base = _coriolis_matrix(Xm[st.slice("omega"), :], J) + d_hat
+            G = ca.DM(1.0 / J)
+        u = q
+        for _ in range(self.sweeps):
+            s_domega = ca.mtimes(base + G * ca.fmin(ca.fmax(u, lo), hi), WT)
+            u = q + g * s_domega
+        s_domega = ca.mtimes(base + G * ca.fmin(ca.fmax(u, lo), hi), WT)
+        residual = ca.mmax(ca.fabs(q + g * s_domega - u))
+        return ca.densify(s_domega), residual
+
+    def fault_consistency(self, theta, w_int):
+        """Consistency error on the *intended* graph (switches, no link losses) with weights ``w_int``.
+
+        ``sqrt(sum_j abar_ij(t) |Theta_i - Theta_j|^2)``, true attitudes ``theta`` (3 x N); a lost
+        link does not remove the disagreement across it from the metric. Returns shape (1, N).
+        """
+        from .faults import _nz
+
+        n = self.n
+        r, c = _nz(self.faults.union_intended)
+        if len(r) == 0:
+            return ca.MX(ca.DM.zeros(1, n))
+        e = len(r)
+        inc = np.zeros((n, e))
+        inc[r, np.arange(e)] = 1.0
+        inc[c, np.arange(e)] = -1.0
+        diff = _dense_times_sparse(theta, inc)                 # 3 x E: Theta_i - Theta_j per edge
+        tgt = np.zeros((e, n))
+        tgt[np.arange(e), r] = 1.0
+        sq = ca.sum1(diff * diff) * ca.reshape(w_int, 1, e)
+        return ca.sqrt(_dense_times_sparse(sq, tgt))
+
+    def _fault_rhs(self, signals: bool) -> ca.Function:
+        """The continuous-time view ``(x, t) -> (xdot[, signals])`` of a formation with faults.
+
+        The graph, weights and effectiveness in force at ``t`` (selected by time); no noise and no
+        delay (they live in the fixed step of :mod:`symform.simulate`); an isolated drone holds
+        its current attitude. The simulation does not use it; it serves checks and plots.
+        """
+        from .faults import step_values_at_time
+
+        lay, n = self.layout, self.n
+        x = ca.MX.sym("x", lay.size)
+        t = ca.MX.sym("t")
+        X = ca.reshape(x, lay.block.size, n)
+        sv = step_values_at_time(self.faults, t)
+        if not signals:
+            xdot = self.fault_couple(self.drone_kernel(False), X, t, sv)[0]
+            return ca.Function("formation_fault_xdot", [x, t], [ca.reshape(xdot, -1, 1)], ["x", "t"], ["xdot"])
+        theta = X[self.law.state.slice("theta"), :]
+        xdot, _, sig, residual = self.fault_couple(self.drone_kernel(True), X, t, sv,
+                                                   extra=[self.fault_consistency(theta, sv["w_int"])])
+        th0, dth0, _ = self.leader.function()(t)
+        sig = ca.vertcat(ca.reshape(sig, -1, 1), th0, dth0, residual)
+        return ca.Function("formation_fault_rhs", [x, t], [ca.reshape(xdot, -1, 1), sig],
+                           ["x", "t"], ["xdot", "signals"])
+
+    def start_signals(self, x0) -> np.ndarray:
+        """The signals at ``t = 0`` as the first simulation step computes them (faults included).
+
+        Step 0's noise, the first mode's weights, the delay line at its initial fill, the hold at
+        the measured attitude. Without faults: :attr:`rhs` at ``t = 0``.
+        """
+        if self.faults is None:
+            return np.array(self.rhs(x0, 0.0)[1]).ravel()
+        from .faults import start_values, step_noise
+
+        lay, n = self.layout, self.n
+        x = ca.MX.sym("x", lay.size)
+        X = ca.reshape(x, lay.block.size, n)
+        t = ca.MX(0.0)
+        sv = start_values(self.faults)
+        Z = step_noise(self.faults, ca.MX(0.0), n)
+        st = self.law.state
+        theta, omega = X[st.slice("theta"), :], X[st.slice("omega"), :]
+        delayed = None
+        if self.faults.delay is not None:
+            delayed = ca.vertcat(theta, omega, ca.MX.zeros(3, n))
+        outs = self.fault_couple(self.drone_kernel(True), X, t, sv, Z, None, delayed,
+                                 extra=[self.fault_consistency(theta, sv["w_int"])])
+        th0, dth0, _ = self.leader.function()(t)
+        sig = ca.vertcat(ca.reshape(outs[2], -1, 1), th0, dth0, outs[-1])
+        return np.array(ca.Function("start_signals", [x], [sig])(x0)).ravel()
+
+
     def consistency(self, theta):
         """``sqrt(sum_j a_ij |Theta_i - Theta_j|^2)`` per drone, edge by edge (no cancellation).
 
@@ -459,7 +748,7 @@ class Formation:
         theta, omega = arrays["theta"], arrays["omega"]
         x0 = self.layout.pack({"theta": theta, "omega": omega})
         if self.config.observer and self.config.observer_init == "consistent":
-            sig = np.array(self.rhs(x0, t0)[1]).ravel()
+            sig = np.array(self.rhs(x0, t0)[1]).ravel() if self.faults is None else self.start_signals(x0)
             e_omega = self.signal_layout.get(sig, "e_omega")
             x0 = self.layout.pack({"theta": theta, "omega": omega, "z_omega": e_omega})
             # mu_0(0) = Z(0) - E~_omega(0) = 0, and z_0(0) = mu_0(0) = 0.
@@ -563,3 +852,37 @@ def _per_drone(name, value, n, cls, problems: ProblemList):
         if not isinstance(v, cls):
             problems.add(f"{name}[{i + 1}]", f"a {cls.__name__}", Text(type(v).__name__))
     return value
+
+
+def _schedule(faults, topology):
+    """``faults`` as a :class:`~symform.faults.FaultSchedule`, or ``None`` when there are none."""
+    from .faults import FaultSchedule
+
+    if faults is None:
+        return None
+    if isinstance(faults, FaultSchedule):
+        if faults.topology != topology:
+            raise ParameterError("faults: expected a FaultSchedule built on this formation's topology, "
+                                 "received one built on another graph")
+        return faults if faults.faults else None
+    if isinstance(faults, (str, bytes, dict)) or not hasattr(faults, "__iter__"):
+        raise ParameterError(f"faults: expected a sequence of faults (symform.faults), received "
+                             f"{type(faults).__name__}")
+    faults = tuple(faults)
+    return FaultSchedule(faults, topology) if faults else None
+
+
+def _levels_of(mask: np.ndarray) -> list[np.ndarray]:
+    """Drones grouped by depth in the acyclic graph ``mask`` (``mask[i, j]``: i receives from j)."""
+    n = mask.shape[0]
+    indeg = np.count_nonzero(mask, axis=1)
+    level = np.zeros(n, dtype=int)
+    ready = [i for i in range(n) if indeg[i] == 0]
+    while ready:
+        j = ready.pop()
+        for i in np.nonzero(mask[:, j])[0]:
+            level[i] = max(level[i], level[j] + 1)
+            indeg[i] -= 1
+            if indeg[i] == 0:
+                ready.append(int(i))
+    return [np.nonzero(level == k)[0] for k in range(level.max() + 1)]

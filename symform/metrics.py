@@ -17,6 +17,10 @@ Definitions (drones numbered from 1, axes roll/pitch/yaw):
     the share (%) of integration steps in which any commanded ``U_ik`` lies outside
     ``[lower_k, upper_k]`` (strictly), over the whole run (``saturation_violation_pct``) and
     over the window; per axis too; and the time of the last violating step.
+``applied torque`` (formations with faults, :mod:`symform.faults`)
+    the largest ``|effectiveness * sat(U_ik)|`` the plant applied, and the share (%) of steps in
+    which it was outside ``[lower_k, upper_k]`` (it must be 0: sat clips, 0 <= effectiveness <= 1
+    and the bounds contain 0).
 ``disturbance estimation error``
     ``D~_ik = D^_ik - D_ik`` (rad/s²; ``D^ = 0`` without an observer); its convergence time is
     the end of the last chunk in which ``max_k |D~_ik|`` exceeded the threshold (``0`` if it
@@ -33,7 +37,7 @@ from .errors import ParameterError
 from .layout import AXES, Block, FormationLayout
 
 __all__ = ["AGG_BLOCK", "accumulator", "initial_aggregate", "DroneMetrics", "Metrics", "compute",
-           "DEFAULT_DTILDE_THRESHOLD"]
+           "DEFAULT_DTILDE_THRESHOLD", "FAULT_AGG_FIELDS", "agg_block"]
 
 #: Per-drone quantities accumulated over the steps of a chunk.
 AGG_BLOCK = Block([
@@ -48,13 +52,30 @@ AGG_BLOCK = Block([
     ("u_cmd_max", 3, "max |U_ik| commanded over the chunk's steps", "N m"),
 ])
 
+#: What a formation with faults accumulates besides :data:`AGG_BLOCK` (its signals have ``u_applied``).
+FAULT_AGG_FIELDS = (
+    ("applied_max", 3, "max |effectiveness * sat(U_ik)| applied over the chunk's steps", "N m"),
+    ("applied_out_steps", 1, "steps in which any applied torque is outside its bounds", "steps"),
+)
+
 #: Default threshold of the disturbance-estimation convergence time (rad/s²).
 DEFAULT_DTILDE_THRESHOLD = 0.01
 
 
-def initial_aggregate(n: int) -> np.ndarray:
-    """The neutral element of the accumulation for N drones."""
-    lay = FormationLayout(AGG_BLOCK, n)
+def agg_block(signal_block: Block) -> Block:
+    """The aggregate block of a formation with these per-drone signals.
+
+    :data:`AGG_BLOCK`, and :data:`FAULT_AGG_FIELDS` after it when the signals include the applied
+    torque ``u_applied`` (formations with faults).
+    """
+    if "u_applied" not in signal_block:
+        return AGG_BLOCK
+    return Block([(f.name, f.size, f.doc, f.unit) for f in AGG_BLOCK] + list(FAULT_AGG_FIELDS))
+
+
+def initial_aggregate(n: int, block: Block | None = None) -> np.ndarray:
+    """The neutral element of the accumulation for N drones (``block``: default :data:`AGG_BLOCK`)."""
+    lay = FormationLayout(AGG_BLOCK if block is None else block, n)
     return lay.pack({"last_viol": -1.0})
 
 
@@ -65,12 +86,13 @@ def accumulator(formation) -> ca.Function:
     over the drones with each drone's torque bounds.
     """
     sig_block = formation.signal_layout.block
-    a = ca.SX.sym("agg", AGG_BLOCK.size)
+    block = agg_block(sig_block)
+    a = ca.SX.sym("agg", block.size)
     s = ca.SX.sym("sig", sig_block.size)
     t = ca.SX.sym("t")
     lo = ca.SX.sym("lo", 3)
     hi = ca.SX.sym("hi", 3)
-    A = AGG_BLOCK.split(a)
+    A = block.split(a)
     S = sig_block.split(s)
     e = ca.fabs(S["track_err"])
     u = S["u_cmd"]
@@ -87,15 +109,21 @@ def accumulator(formation) -> ca.Function:
         "dtilde_max": ca.fmax(A["dtilde_max"], ca.fabs(S["d_hat"] - S["d"])),
         "u_cmd_max": ca.fmax(A["u_cmd_max"], ca.fabs(u)),
     }
-    per_drone = ca.Function("acc_drone", [a, s, t, lo, hi], [ca.vertcat(*[new[f.name] for f in AGG_BLOCK])])
+    if block is not AGG_BLOCK:                               # faults: the torque the plant applies
+        ua = S["u_applied"]
+        out_applied = ca.logic_or(ua > hi, ua < lo)
+        new["applied_max"] = ca.fmax(A["applied_max"], ca.fabs(ua))
+        new["applied_out_steps"] = A["applied_out_steps"] + ca.fmax(ca.fmax(out_applied[0], out_applied[1]),
+                                                                    out_applied[2])
+    per_drone = ca.Function("acc_drone", [a, s, t, lo, hi], [ca.vertcat(*[new[f.name] for f in block])])
 
     n = formation.n
-    agg = ca.MX.sym("agg", AGG_BLOCK.size * n)
+    agg = ca.MX.sym("agg", block.size * n)
     sig = ca.MX.sym("signals", formation.signal_layout.size)
     tt = ca.MX.sym("t")
     lo_n, hi_n = formation.bounds()
     per = ca.reshape(sig[: sig_block.size * n], sig_block.size, n)
-    out = per_drone.map(n)(ca.reshape(agg, AGG_BLOCK.size, n), per, ca.repmat(tt, 1, n),
+    out = per_drone.map(n)(ca.reshape(agg, block.size, n), per, ca.repmat(tt, 1, n),
                            ca.DM(lo_n.T), ca.DM(hi_n.T))
     return ca.Function("accumulate", [agg, sig, tt], [ca.reshape(out, -1, 1)], ["agg", "signals", "t"], ["agg_next"])
 
@@ -117,8 +145,12 @@ class DroneMetrics:
     dtilde_convergence_time: float | None
     dtilde_max_window: tuple
     u_cmd_max: tuple
+    applied_max: tuple | None = None
+    applied_violation_pct: float | None = None
 
     def to_dict(self) -> dict:
+        extra = {} if self.applied_max is None else {"applied_max": list(self.applied_max),
+                                                     "applied_violation_pct": self.applied_violation_pct}
         return {
             "tracking_error_max": list(self.tracking_error_max),
             "tracking_error_rms": list(self.tracking_error_rms),
@@ -131,7 +163,7 @@ class DroneMetrics:
             "dtilde_convergence_time": self.dtilde_convergence_time,
             "dtilde_max_window": list(self.dtilde_max_window),
             "u_cmd_max": list(self.u_cmd_max),
-        }
+        } | extra
 
 
 @dataclass(frozen=True)
@@ -157,7 +189,7 @@ class Metrics:
 
 
 def compute(result, window_start: float | None = None,
-            dtilde_threshold: float = DEFAULT_DTILDE_THRESHOLD) -> Metrics:
+            dtilde_threshold: float = DEFAULT_DTILDE_THRESHOLD, window_end: float | None = None) -> Metrics:
     """Metrics of a :class:`~symform.simulate.SimulationResult`.
 
     Parameters
@@ -168,6 +200,10 @@ def compute(result, window_start: float | None = None,
         the next stored-sample boundary; the window used is recorded in the result.
     dtilde_threshold : float
         Threshold of the disturbance-estimation convergence time, rad/s².
+    window_end : float, optional
+        End of the window in s (default: the end of the run), rounded up to a stored-sample
+        boundary; for a window around a fault. The whole-run figures (saturation share over
+        the run, last violation, convergence time) do not depend on it.
     """
     edges = result.chunk_edges                    # (n_c + 1,)
     steps = result.steps_per_chunk                # (n_c,)
@@ -180,7 +216,13 @@ def compute(result, window_start: float | None = None,
         raise ParameterError(f"dtilde_threshold: expected a positive number, received {dtilde_threshold!r}")
     tol = 1e-9 * max(1.0, abs(t_end))
     first = int(np.searchsorted(edges[:-1], window_start - tol))
-    w = slice(first, len(steps))
+    w_end = len(steps)
+    if window_end is not None:
+        if not (np.isfinite(window_end) and window_start < window_end <= t_end + tol):
+            raise ParameterError(f"window_end: expected a time in ({window_start:g}, {t_end:g}] s, "
+                                 f"received {window_end!r}")
+        w_end = max(first + 1, int(np.searchsorted(edges, window_end - tol)))
+    w = slice(first, w_end)
     ag = lambda name: result.aggregate(name)      # noqa: E731  (n_c, N, size)
     n_all = float(steps.sum())
     n_win = float(steps[w].sum())
@@ -193,6 +235,8 @@ def compute(result, window_start: float | None = None,
     last = ag("last_viol")[:, :, 0].max(axis=0)
     dmax = ag("dtilde_max")
     dmax_any = dmax.max(axis=2)                   # (n_c, N)
+    lay = getattr(result, "agg_layout", None)
+    applied = lay is not None and "applied_max" in lay.block
     drones = []
     for i in range(result.n):
         above = np.nonzero(dmax_any[:, i] > dtilde_threshold)[0]
@@ -215,7 +259,10 @@ def compute(result, window_start: float | None = None,
             dtilde_convergence_time=conv,
             dtilde_max_window=tuple(map(float, dmax[w, i, :].max(axis=0))),
             u_cmd_max=tuple(map(float, ag("u_cmd_max")[:, i, :].max(axis=0))),
+            applied_max=tuple(map(float, ag("applied_max")[:, i, :].max(axis=0))) if applied else None,
+            applied_violation_pct=(100.0 * float(ag("applied_out_steps")[:, i, 0].sum()) / n_all
+                                   if applied else None),
         ))
-    return Metrics(protocol=result.protocol, window=(float(edges[first]), t_end), dt=result.dt,
+    return Metrics(protocol=result.protocol, window=(float(edges[first]), float(edges[w_end])), dt=result.dt,
                    horizon=result.horizon, steps=int(n_all), dtilde_threshold=float(dtilde_threshold),
                    drones=tuple(drones))

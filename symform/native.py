@@ -216,9 +216,10 @@ _LOOP_C = r"""
 #include <math.h>
 CASADI_SYMBOL_EXPORT long long symform_loop_n_out(void) { return (long long) @NAME@_n_out(); }
 /* y0: the first input; out[k]: n rows of stride[k] (k = 0: the fed-back output); returns the
-   number of repetitions done (n, or fewer when output 0 became non-finite), -1 on failure. */
+   number of repetitions done (n, or fewer when output 0 became non-finite, or when stop >= 0 and
+   entry stop of output 0 became nonzero: a run that left its envelope), -1 on failure. */
 CASADI_SYMBOL_EXPORT long long symform_loop(const casadi_real* y0, long long n, casadi_real** out,
-                                            const long long* stride) {
+                                            const long long* stride, long long stop) {
   casadi_int sz_arg, sz_res, sz_iw, sz_w, k, nout = @NAME@_n_out();
   long long c, q;
   const casadi_real** arg; casadi_real** res; casadi_int* iw; casadi_real* w;
@@ -234,6 +235,7 @@ CASADI_SYMBOL_EXPORT long long symform_loop(const casadi_real* y0, long long n, 
     if (@NAME@(arg, res, iw, w, 0)) { c = -1; break; }
     for (q = 0; q < stride[0]; ++q) if (!isfinite(res[0][q])) break;
     if (q < stride[0]) { ++c; break; }
+    if (stop >= 0 && res[0][stop] != 0) { ++c; break; }
   }
   free(arg); free(res); free(iw); free(w);
   return c;
@@ -256,22 +258,24 @@ class NativeLoop:
     info : BuildInfo
     """
 
-    def __init__(self, function: ca.Function, info: BuildInfo, sizes: tuple[int, ...]):
+    def __init__(self, function: ca.Function, info: BuildInfo, sizes: tuple[int, ...], stop: int = -1):
         self.function = function
         self.info = info
         self.sizes = sizes
+        self.stop = int(stop)
         lib = ctypes.CDLL(str(info.library))
         self._loop = lib.symform_loop
         self._loop.restype = ctypes.c_longlong
         self._loop.argtypes = [ctypes.c_void_p, ctypes.c_longlong, ctypes.POINTER(ctypes.c_void_p),
-                               ctypes.POINTER(ctypes.c_longlong)]
+                               ctypes.POINTER(ctypes.c_longlong), ctypes.c_longlong]
         self._lib = lib
 
     def run(self, y0: np.ndarray, n: int, outs: list[np.ndarray] | None = None) -> tuple[int, list[np.ndarray]]:
         """Repeat ``n`` times from ``y0``; returns ``(repetitions done, [array (n, size_k) per output])``.
 
         Fewer than ``n`` repetitions are done when output 0 (the fed-back state) stops being
-        finite: the rows after that are left as they were (zeros when allocated here).
+        finite, or when its entry :attr:`stop` (if >= 0) becomes nonzero: the rows after that
+        are left as they were (zeros when allocated here).
         """
         y0 = np.ascontiguousarray(y0, dtype=float)
         if y0.shape != (self.sizes[0],):
@@ -283,14 +287,17 @@ class NativeLoop:
                 raise ValueError(f"outputs: expected C-contiguous float64 arrays of shape ({n}, {s})")
         ptrs = (ctypes.c_void_p * len(outs))(*[a.ctypes.data for a in outs])
         strides = (ctypes.c_longlong * len(outs))(*self.sizes)
-        done = self._loop(y0.ctypes.data, int(n), ptrs, strides)
+        done = self._loop(y0.ctypes.data, int(n), ptrs, strides, self.stop)
         if done < 0:
             raise NativeUnavailable(f"the compiled function {self.function.name()!r} failed to evaluate")
         return int(done), outs
 
 
-def compile_loop(f: ca.Function, *, flags=FLAGS) -> NativeLoop:
+def compile_loop(f: ca.Function, *, flags=FLAGS, stop: int = -1) -> NativeLoop:
     """Compile ``f: (y) -> (y_next, ...)`` (dense outputs, ``y_next`` the size of ``y``) with its C loop.
+
+    ``stop``: an index of ``y``; when >= 0 the loop ends after the first repetition whose
+    ``y_next[stop]`` is nonzero (a flag the function raises, e.g. a state outside its envelope).
 
     Raises
     ------
@@ -304,4 +311,6 @@ def compile_loop(f: ca.Function, *, flags=FLAGS) -> NativeLoop:
         if not f.sparsity_out(k).is_dense():
             raise NativeUnavailable(f"compile_loop: output {f.name_out(k)!r} of {f.name()!r} must be dense")
     fun, info = compile_function(f, flags=flags, extra_source=_LOOP_C.replace("@NAME@", f.name()))
-    return NativeLoop(fun, info, tuple(int(f.nnz_out(k)) for k in range(f.n_out())))
+    if not -1 <= int(stop) < f.nnz_in(0):
+        raise NativeUnavailable(f"compile_loop: stop must be -1 or an index of y (< {f.nnz_in(0)}), received {stop}")
+    return NativeLoop(fun, info, tuple(int(f.nnz_out(k)) for k in range(f.n_out())), stop=stop)

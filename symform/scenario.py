@@ -3,9 +3,10 @@
 A :class:`Scenario` holds the graph, the drones, the gains, the leader and the disturbance
 (as expression strings of the restricted grammar of :mod:`symform.expr`), the differentiator
 reading, the law options, the initial conditions, the protocols to compare and the
-simulation settings. :func:`paper` is the paper's scenario. TOML files are validated field
-by field; every problem is gathered before raising :class:`~symform.errors.ScenarioError`,
-and unknown keys are errors (never silently ignored).
+simulation settings, and the faults in flight (``[[faults]]`` tables, :mod:`symform.faults`)
+and the state envelope (``[simulation] envelope``). :func:`paper` is the paper's scenario.
+TOML files are validated field by field; every problem is gathered before raising
+:class:`~symform.errors.ScenarioError`, and unknown keys are errors (never silently ignored).
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from . import faults as faults_mod
 from . import graph as graph_mod
 from .closedloop import Formation
 from .errors import ProblemList, ScenarioError, SymformError, SymformTypeError, real_array
@@ -27,7 +29,7 @@ from .layout import AXES
 from .metrics import DEFAULT_DTILDE_THRESHOLD
 from .model import PAPER_DISTURBANCE, PAPER_DRONE, PAPER_LEADER, Disturbance, DroneParams, Leader
 from .observer import PAPER_DIFFERENTIATOR, DifferentiatorConfig
-from .simulate import METHODS, check_time_grid
+from .simulate import METHODS, Envelope, check_time_grid
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -50,6 +52,8 @@ class SimSettings:
     gathered into one :class:`~symform.errors.ScenarioError`, each named ``simulation.<field>``.
     ``dt`` and ``horizon`` are stored as floats. Whether ``dt`` suits the gains is the
     scenario's check (:func:`symform.stability.check_scenario`), not this object's.
+    ``envelope`` (optional, :class:`symform.simulate.Envelope` or ``{theta = rad, omega = rad/s}``):
+    a run whose state leaves it stops with an error naming the time, the drone and the signal.
     """
 
     dt: float = 1e-4
@@ -58,9 +62,19 @@ class SimSettings:
     method: str = "rk4"
     window_start: float | None = None
     dtilde_threshold: float = DEFAULT_DTILDE_THRESHOLD
+    envelope: Envelope | None = None
 
     def __post_init__(self):
         p = ProblemList("simulation settings")
+        env = self.envelope
+        if env is not None and not isinstance(env, Envelope):
+            if isinstance(env, dict) and set(env) <= {"theta", "omega"}:
+                try:
+                    object.__setattr__(self, "envelope", Envelope(**env))
+                except SymformError as exc:
+                    _absorb(p, exc, "simulation.")
+            else:
+                p.add("simulation.envelope", "a table {theta = rad, omega = rad/s} (either may be left out)", env)
         times = {}
         for name in ("dt", "horizon"):
             v = getattr(self, name)
@@ -111,6 +125,7 @@ class Scenario:
     ``drones`` and ``gains`` have one entry per follower. ``theta0`` and ``omega0`` are the
     initial attitudes and rates, shape (N, 3). ``protocols`` maps names to law configurations
     (the paper's SIDO, IDO, COM by default); ``law`` holds the options shared by all of them.
+    ``faults`` are faults in flight (:mod:`symform.faults`; the ``[[faults]]`` tables of a file).
 
     Construction validates every field (types, counts, finite initial conditions, a leader
     that is finite with its first two derivatives over the horizon, a disturbance finite at
@@ -134,6 +149,7 @@ class Scenario:
     sim: SimSettings
     description: str = ""
     notes: tuple = ()
+    faults: tuple = ()
 
     def __post_init__(self):
         p = ProblemList(f"scenario {self.name!r}")
@@ -183,6 +199,12 @@ class Scenario:
                 p.add("protocols", "at least one protocol", [])
             if len(set(names)) != len(names):
                 p.add("protocols", "distinct names", names)
+        if isinstance(self.faults, (str, bytes, dict)) or not isinstance(self.faults, (tuple, list)):
+            p.add("faults", "a tuple of faults (symform.faults)", type(self.faults).__name__)
+        else:
+            object.__setattr__(self, "faults", tuple(self.faults))
+            if not p and isinstance(self.sim, SimSettings):
+                faults_mod.check(self.faults, self.topology, self.sim.horizon, self.sim.dt, self.sim.method, p)
         if not p:
             _check_expressions(self, p)
         p.raise_if_any(ScenarioError)
@@ -216,13 +238,17 @@ class Scenario:
                 return c
         raise ScenarioError(f"unknown protocol {name!r}; this scenario has {', '.join(c.name for c in self.protocols)}")
 
-    def formation(self, protocol: str, **law_changes) -> Formation:
-        """The closed loop of ``protocol``; ``law_changes`` override law options (e.g. ``omega_dot``)."""
+    def formation(self, protocol: str, *, with_faults: bool = True, **law_changes) -> Formation:
+        """The closed loop of ``protocol``; ``law_changes`` override law options (e.g. ``omega_dot``).
+
+        With ``with_faults`` (default) the scenario's faults are in it; ``with_faults=False``
+        gives the fault-free loop (the derivation audit, the C controller).
+        """
         cfg = self.protocol(protocol)
         if law_changes:
             cfg = cfg.with_(**law_changes)
         return Formation(self.topology, self.drones, self.gains, self.leader, self.disturbance,
-                         cfg, self.differentiator)
+                         cfg, self.differentiator, faults=self.faults if with_faults else ())
 
     def with_(self, **changes) -> "Scenario":
         """A copy with fields replaced (validated again)."""
@@ -310,14 +336,14 @@ def _protocol_with_law(proto: LawConfig, law: LawConfig) -> LawConfig:
 
 # ---------------------------------------------------------------------- TOML reading
 _TOP = {"name", "description", "notes", "protocols", "graph", "drone", "drones", "gains", "leader",
-        "disturbance", "differentiator", "law", "initial", "simulation", "custom_protocols"}
+        "disturbance", "differentiator", "law", "initial", "simulation", "custom_protocols", "faults"}
 _GRAPH = {"edges", "adjacency", "pinning", "n", "name"}
 _DRONE = {"inertia", "u_lower", "u_upper", "mass", "arm"}
 _GAINS = set(Gains.NAMES)
 _DIFF = {"order", "rho", "form", "gain_index", "output"}
 _LAW = {"omega_dot", "ido_observer_input", "observer_init"}
 _INITIAL = {"theta", "omega"}
-_SIM = {"dt", "horizon", "sample_every", "method", "window_start", "dtilde_threshold"}
+_SIM = {"dt", "horizon", "sample_every", "method", "window_start", "dtilde_threshold", "envelope"}
 _CUSTOM = {"observer", "antisat"}
 
 
@@ -663,18 +689,52 @@ def _from_doc(doc: dict, source: str) -> Scenario:
         if k == "method" and not isinstance(v, str):
             p.add("simulation.method", "a string", v)
             types_ok = False
+    envelope = None
+    if "envelope" in st:
+        v = st["envelope"]
+        if not isinstance(v, dict):
+            p.add("simulation.envelope", "a table {theta = rad, omega = rad/s} (either may be left out)", v)
+            types_ok = False
+        else:
+            known = {}
+            for ek, ev in v.items():
+                if ek not in ("theta", "omega"):
+                    p.add(f"simulation.envelope.{ek}", "one of the keys omega, theta", f"unknown key {ek!r}")
+                elif not _num(ev):
+                    p.add(f"simulation.envelope.{ek}", "a number", ev)
+                else:
+                    known[ek] = ev
+            try:
+                envelope = Envelope(**known)
+            except SymformError as exc:
+                _absorb(p, exc, "simulation.")
+    sim_ok = False
     if types_ok:
         try:
-            sim = SimSettings(**{k: v for k, v in st.items() if k in _SIM})
+            sim = SimSettings(**{k: v for k, v in st.items() if k in _SIM and k != "envelope"},
+                              envelope=envelope)
+            sim_ok = True
         except SymformError as exc:
             _absorb(p, exc, "simulation.")
+    grid_ok = sim_ok or not st                  # a broken [simulation] is reported already
+    if not grid_ok and types_ok is False:
+        try:                                    # the time grid alone, for the faults' checks
+            sim = SimSettings(**{k: v for k, v in st.items() if k in ("dt", "horizon", "sample_every", "method")})
+            grid_ok = True
+        except (SymformError, TypeError):
+            pass
+
+    # faults: table by table, and against the graph and the time grid, in one pass
+    faults = faults_mod.parse(doc.get("faults", []), p, topology=topology,
+                              horizon=sim.horizon if grid_ok else math.inf, dt=sim.dt if grid_ok else None,
+                              method=sim.method if grid_ok else None)
 
     p.raise_if_any(ScenarioError)
     try:
         return Scenario(name=name, description=description, topology=topology, drones=tuple(drones),
                         gains=tuple(gains), leader=leader, disturbance=disturbance, differentiator=diff,
                         law=law, protocols=tuple(protocols), theta0=init["theta"], omega0=init["omega"],
-                        sim=sim, notes=tuple(notes))
+                        sim=sim, notes=tuple(notes), faults=faults)
     except SymformError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
 
@@ -785,4 +845,11 @@ def dumps(sc: Scenario) -> str:
         items.append(("window_start", s.window_start))
     items.append(("dtilde_threshold", s.dtilde_threshold))
     table("simulation", items)
+    if s.envelope is not None:
+        env = ", ".join(f"{k} = {_toml_value(v)}" for k, v in s.envelope.to_dict().items())
+        lines.append(f"envelope = {{{env}}}")
+    if sc.faults:
+        lines.append("")
+        lines.append("# faults in flight (symform.faults): one [[faults]] table per fault")
+        lines += faults_mod.to_toml(sc.faults, _toml_value)[1:]
     return "\n".join(lines) + "\n"

@@ -16,6 +16,16 @@ on disk by the hash of the source) and repeated by a C loop - the compiled count
 Without a compiler, or with ``backend="vm"``, the ``mapaccum`` function runs in CasADi's
 virtual machine; both paths agree to round-off (``tests/test_native.py``).
 
+A formation with faults (:mod:`symform.faults`), or a run with an :class:`Envelope`, carries
+more than ``[x; k]`` from step to step: the delay line, the held attitudes and the envelope
+record (:class:`_Memory`), ``y = [x; k; mem]``. The step's arithmetic is still one flat
+function; only the delay line's shift stays outside it. Without faults and without an envelope
+the functions are exactly the fault-free ones (``tests/test_faults.py`` checks the bits). A run
+that leaves the envelope stops after the stored interval in which it did (the compiled loop
+checks a flag), and one that becomes non-finite stops at once; either raises
+:class:`~symform.errors.IntegrationError` naming the time, the drone and the signal, with what
+was computed in ``exc.result``.
+
 ``"cvodes"`` (SUNDIALS, variable step) is available for smooth variants. With the
 sliding-mode terms its Newton iteration meets the infinite Jacobian of ``|x|^(1/2)`` at 0
 (TRAPS.md); its failure is reported as :class:`~symform.errors.IntegrationError` with what to
@@ -38,11 +48,11 @@ import numpy as np
 
 from . import __version__, native
 from .errors import IntegrationError, ParameterError, ProblemList, ResultFileError, SymformTypeError
-from .layout import FormationLayout
-from .metrics import AGG_BLOCK, accumulator, initial_aggregate
+from .layout import AXES, FormationLayout
+from .metrics import AGG_BLOCK, accumulator, agg_block, initial_aggregate
 
 __all__ = ["METHODS", "BACKENDS", "simulate", "SimulationResult", "check_time_grid", "resolve_backend",
-           "native_chunk", "native_loop", "NativeFallbackWarning"]
+           "native_chunk", "native_loop", "NativeFallbackWarning", "Envelope"]
 
 METHODS = {
     "rk4": "classical Runge-Kutta 4, fixed step (default; suited to the sliding-mode terms)",
@@ -87,9 +97,45 @@ def check_time_grid(dt, horizon, sample_every) -> int:
     return n
 
 
+@dataclass(frozen=True)
+class Envelope:
+    """Bounds the state must stay within, checked after every integration step.
+
+    ``theta`` (rad) bounds every ``|Theta_ik|``, ``omega`` (rad/s) every ``|Omega_ik|``; ``None``
+    leaves that signal unbounded (at least one is given). A run that leaves the envelope stops
+    at the end of the stored interval in which it did and raises
+    :class:`~symform.errors.IntegrationError` naming the time, the drone and the signal, with
+    the samples computed so far in ``exc.result``.
+    """
+
+    theta: float | None = None
+    omega: float | None = None
+
+    def __post_init__(self):
+        p = ProblemList("envelope")
+        for name, unit in (("theta", "rad"), ("omega", "rad/s")):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            ok = (isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+                  and math.isfinite(float(v)) and float(v) > 0)
+            if ok:
+                object.__setattr__(self, name, float(v))
+            else:
+                p.add(f"envelope.{name}", f"a positive finite bound ({unit}) or None", v)
+        if self.theta is None and self.omega is None and not p:
+            p.add("envelope", "a bound on theta (rad) or omega (rad/s), or no envelope at all",
+                  {"theta": None, "omega": None})
+        p.raise_if_any(ParameterError)
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in ("theta", "omega") if getattr(self, k) is not None}
+
+
 def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int = 10,
              method: str = "rk4", progress: Callable[[float, str], None] | None = None,
-             meta: dict | None = None, backend: str | None = None) -> "SimulationResult":
+             meta: dict | None = None, backend: str | None = None,
+             envelope: "Envelope | dict | None" = None) -> "SimulationResult":
     """Simulate the formation from ``x0`` over ``[0, horizon]``.
 
     Parameters
@@ -118,10 +164,26 @@ def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int
         The environment variable ``SYMFORM_BACKEND`` sets the default. The two paths run the
         same CasADi function and agree to round-off (``tests/test_native.py`` states the
         tolerances).
+    envelope : Envelope or dict, optional
+        Bounds on ``|Theta|`` and ``|Omega|`` (:class:`Envelope`, or ``{"theta": ..., "omega": ...}``),
+        checked after every step of a fixed-step run (at the samples for cvodes).
 
     Returns
     -------
     SimulationResult
+
+    Raises
+    ------
+    IntegrationError
+        The state became non-finite or left the envelope (the message names the time, the drone
+        and the signal; ``exc.result`` holds the samples up to then), or the algebraic loop was
+        not solved to tolerance.
+
+    Notes
+    -----
+    A formation with faults (:mod:`symform.faults`) needs a fixed-step method, and its fault
+    times must be whole numbers of steps of ``dt``. Without faults and without an envelope the
+    run is exactly what it was before faults existed (the same CasADi function).
     """
     from .closedloop import Formation
     from .errors import Text, real_array
@@ -152,11 +214,37 @@ def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int
                 if len(bad):
                     p.add("x0", "finite initial conditions",
                           Text(", ".join(f"{labels[k]} = {x0[k]}" for k in bad[:10])))
+    if envelope is not None and not isinstance(envelope, Envelope):
+        if isinstance(envelope, dict) and set(envelope) <= {"theta", "omega"}:
+            try:
+                envelope = Envelope(**envelope)
+            except ParameterError as exc:
+                p.items += [line.strip()[2:] for line in str(exc).splitlines()[1:]]
+                envelope = None
+        else:
+            p.add("envelope", "an Envelope or a dict with keys theta and/or omega", envelope)
+            envelope = None
+    faults = getattr(formation, "faults", None)
+    if faults is not None:
+        if method == "cvodes":
+            p.add("method", "a fixed-step method ('rk4' or 'euler') for a formation with faults", method)
+        elif n_steps is not None:
+            for mode in faults.modes[1:]:
+                k = mode.start / float(dt)
+                if not math.isclose(round(k) * float(dt), mode.start, rel_tol=1e-9, abs_tol=1e-12):
+                    p.add("dt", f"a step that divides every fault time (here {mode.start:g} s)", dt)
+                    break
+            if faults.delay is not None:
+                k = faults.delay.seconds / float(dt)
+                if not math.isclose(round(k) * float(dt), faults.delay.seconds, rel_tol=1e-9, abs_tol=1e-12):
+                    p.add("dt", f"a step that divides the delay ({faults.delay.seconds:g} s)", dt)
     p.raise_if_any(ParameterError)
     backend = resolve_backend(backend)
     n_chunks = n_steps // sample_every
     if x0 is None:
         x0 = formation.initial_state(np.zeros((formation.n, 3)), np.zeros((formation.n, 3)))
+    if envelope is not None:
+        _check_envelope_x0(formation, np.asarray(x0, dtype=float), envelope)
     if method in ("rk4", "euler"):
         from .stability import step_limit
         from .errors import StabilityWarning
@@ -170,9 +258,15 @@ def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int
     if method == "cvodes":
         data = _run_cvodes(formation, x0, dt, horizon, sample_every, n_chunks)
     else:
-        data = _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, backend)
+        data = _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, backend, envelope)
     wall = _time.perf_counter() - wall
     info = dict(meta or {})
+    if faults is not None:
+        from .faults import schedule_summary
+
+        info["faults"] = schedule_summary(faults, float(horizon))
+    if envelope is not None:
+        info["envelope"] = envelope.to_dict()
     info.update({
         "protocol": formation.config.name, "law": _law_dict(formation.config), "method": method,
         "dt": float(dt), "horizon": float(horizon), "sample_every": int(sample_every),
@@ -185,7 +279,7 @@ def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int
     result = SimulationResult(time=data["time"], x=data["x"], signals=data["signals"],
                               aggregates=data["agg"], steps_per_chunk=data["steps"],
                               layout=formation.layout, signal_layout=formation.signal_layout, meta=info)
-    _check_finite(result, formation)
+    _check_stop(result, formation, data.get("envelope_stop"), envelope)
     res = result.signal("loop_residual")
     if np.nanmax(np.abs(res)) > 1e-9 * max(1.0, float(np.nanmax(np.abs(result.signal("u_cmd"))))):
         raise IntegrationError(
@@ -304,6 +398,198 @@ def _fused_step(formation, x, t, dt, method):
     return ca.reshape(formation.from_blocks(Xs), -1, 1), sig
 
 
+class _Memory:
+    """The state a run carries between steps besides ``x`` and ``k`` (faults, envelope): ``mem``.
+
+    ``buf``: the delay line, ``d`` slots of every drone's ``[Theta_m; Omega_m; tx]`` (9 N each),
+    newest first; ``hold``: the held attitudes (3 N); ``env``: the envelope record
+    ``[left, t, index, value]`` (``left`` 0/1; ``t`` the first time outside, ``index`` the
+    flat entry of ``[Theta; Omega]`` (drone-major), ``value`` its value; -1 before).
+    Offsets are relative to the start of ``mem``.
+    """
+
+    def __init__(self, formation, dt: float, envelope):
+        n = formation.n
+        faults = formation.faults
+        self.kd = faults.delay.steps(dt) if faults is not None and faults.delay is not None else 0
+        nb, nh = 9 * n * self.kd, (3 * n if faults is not None else 0)
+        ne = 4 if envelope is not None else 0
+        self.buf, self.hold, self.env = slice(0, nb), slice(nb, nb + nh), slice(nb + nh, nb + nh + ne)
+        self.size = nb + nh + ne
+
+    def initial(self, formation, x0: np.ndarray) -> np.ndarray:
+        """``mem`` at the start: the delay line filled with the initial state at rest, no hold, no exit."""
+        st, n = formation.law.state, formation.n
+        X = np.asarray(x0, dtype=float).reshape(n, st.size).T
+        slot = np.vstack([X[st.slice("theta")], X[st.slice("omega")], np.zeros((3, n))]).T.ravel()
+        parts = [np.tile(slot, self.kd)]
+        if self.hold.stop > self.hold.start:
+            parts.append(X[st.slice("theta")].T.ravel())
+        if self.env.stop > self.env.start:
+            parts.append(np.array([0.0, -1.0, -1.0, 0.0]))
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def _extended(formation, envelope) -> bool:
+    """True when the run needs :class:`_Memory` (faults or an envelope): the extended step."""
+    return getattr(formation, "faults", None) is not None or envelope is not None
+
+
+def _fault_step(formation, x, k, t, dt, method, H, delayed):
+    """``(x_next, signals, hold, newest)`` of one step of a formation with faults.
+
+    ``H`` (3 x N) are the held attitudes carried from the last step, ``delayed`` (9 x N or
+    ``None``) the delay line's oldest slot. The fault quantities of step ``k`` (weights,
+    effectiveness, noise, hold, delayed data) are computed once at the step's start and held
+    over its stages (:mod:`symform.faults`). ``newest`` is this step's slot of the delay line,
+    ``[Theta_m; Omega_m; tx]`` at the step's start.
+    """
+    from .faults import step_noise, step_values
+
+    n, st = formation.n, formation.law.state
+    sch = formation.faults
+    X = ca.reshape(x, st.size, n)
+    sv = step_values(sch, k, dt)
+    Z = step_noise(sch, k, n)
+    theta, omega = X[st.slice("theta"), :], X[st.slice("omega"), :]
+    theta_m = theta if Z is None else theta + Z[:3, :]
+    omega_m = omega if Z is None else omega + Z[3:, :]
+    hold = ca.if_else(ca.repmat(sv["iso_prev"], 3, 1), H, theta_m)      # frozen from the first isolated step
+    stages = _stage_kernels(formation, dt, method)
+    tab = _TABLEAU[method]
+    Xs, K, sig, tx0 = X, None, None, None
+    for i, (c, _) in enumerate(tab):
+        extra = [formation.fault_consistency(theta, sv["w_int"])] if i == 0 else [X, K]
+        outs = formation.fault_couple(stages[i], Xs, t + c * dt if c else t, sv, Z, hold, delayed, extra)
+        Xs, K = outs[0], outs[2]
+        if i == 0:
+            tx0 = outs[1]
+            th0, dth0, _ = formation.leader.function()(t)
+            sig = ca.vertcat(ca.reshape(outs[3], -1, 1), th0, dth0, outs[-1])
+    newest = ca.reshape(ca.vertcat(theta_m, omega_m, tx0), -1, 1)
+    return ca.reshape(Xs, -1, 1), sig, ca.reshape(hold, -1, 1), newest
+
+
+def _envelope_update(formation, x_next, t_next, e, envelope):
+    """The envelope record after a step: the first entry of ``[Theta; Omega]`` outside its bound."""
+    n, st = formation.n, formation.law.state
+    X = ca.reshape(x_next, st.size, n)
+    vals, bounds, codes = [], [], []
+    for name, bound, offset in (("theta", envelope.theta, 0), ("omega", envelope.omega, 3)):
+        if bound is None:
+            continue
+        vals.append(ca.reshape(X[st.slice(name), :], -1, 1))               # drone-major: drone, axis
+        bounds += [bound] * (3 * n)
+        codes += [6 * i + offset + a for i in range(n) for a in range(3)]
+    v = ca.vertcat(*vals)
+    out = ca.fabs(v) > ca.DM(bounds)
+    code = ca.DM(codes)
+    big = float(6 * n + 1)
+    first = ca.mmin(ca.if_else(out, code, ca.DM.ones(len(codes)) * big))
+    left = ca.mmax(out)
+    value = ca.sum1(ca.if_else(code == first, v, ca.DM.zeros(len(codes))))
+    was = e[0]
+    return ca.vertcat(ca.fmax(was, left),
+                      ca.if_else(was, e[1], ca.if_else(left, t_next, -1.0)),
+                      ca.if_else(was, e[2], ca.if_else(left, first, -1.0)),
+                      ca.if_else(was, e[3], ca.if_else(left, value, 0.0)))
+
+
+def _step_function_ext(formation, dt: float, method: str, with_signals: bool, expand, envelope) -> ca.Function:
+    """:func:`_step_function` with :class:`_Memory`: ``z = [x; agg; k; mem] -> z_next``.
+
+    The step's arithmetic is one *core* function (expanded to flat SX like the fault-free
+    step); the delay line's shift by one slot stays outside it, a block copy in the MX graph
+    (one loop in the generated C rather than 9 N d assignments, which gcc compiles slowly).
+    """
+    from .metrics import agg_block
+
+    n = formation.n
+    nx = formation.layout.size
+    nagg = agg_block(formation.signal_layout.block).size * n
+    mem = _Memory(formation, dt, envelope)
+    faulty = formation.faults is not None
+    x, agg, k = ca.MX.sym("x", nx), ca.MX.sym("agg", nagg), ca.MX.sym("k")
+    H = ca.MX.sym("hold", 3, n) if faulty else None
+    e = ca.MX.sym("env", 4) if envelope is not None else None
+    delayed = ca.MX.sym("delayed", 9, n) if mem.kd else None
+    t = k * dt
+    if faulty:
+        x_next, sig, hold, newest = _fault_step(formation, x, k, t, dt, method, H, delayed)
+    else:
+        x_next, sig = _fused_step(formation, x, t, dt, method)
+        hold = newest = None
+    core_in = [x, agg, k] + [v for v in (H, e, delayed) if v is not None]
+    core_out = [x_next, accumulator(formation)(agg, sig, t)]
+    core_out += [hold] if faulty else []
+    core_out += [_envelope_update(formation, x_next, t + dt, e, envelope)] if envelope is not None else []
+    core_out += [newest] if mem.kd else []
+    core_out += [sig] if with_signals else []
+    core = ca.Function("step_core" + ("_sig" if with_signals else ""), core_in, core_out)
+    if formation.n <= EXPAND_UP_TO if expand is None else expand:
+        # flat SX, common subexpressions merged (the RK stages share the leader's terms)
+        core = core.expand(core.name(), {"cse": True})
+    z = ca.MX.sym("z", nx + nagg + 1 + mem.size)
+    zx, zagg, zk, m = z[:nx], z[nx:nx + nagg], z[nx + nagg], z[nx + nagg + 1:]
+    buf = m[mem.buf]
+    args = [zx, zagg, zk]
+    if faulty:
+        args.append(ca.reshape(m[mem.hold], 3, n))
+    if envelope is not None:
+        args.append(m[mem.env])
+    if mem.kd:
+        args.append(ca.reshape(buf[buf.numel() - 9 * n:], 9, n))
+    res = list(core(*args))
+    x_n, agg_n = res.pop(0), res.pop(0)
+    parts = {}
+    if faulty:
+        parts["hold"] = res.pop(0)
+    if envelope is not None:
+        parts["env"] = res.pop(0)
+    if mem.kd:
+        parts["buf"] = ca.vertcat(res.pop(0), buf[:buf.numel() - 9 * n])      # newest slot first
+    sig_out = res.pop(0) if with_signals else None
+    m_next = ca.vertcat(*[parts[name] for name in ("buf", "hold", "env") if name in parts])
+    outs, names = [ca.vertcat(x_n, agg_n, zk + 1, m_next)], ["z_next"]
+    if with_signals:
+        outs, names = outs + [sig_out], names + ["signals"]
+    return ca.Function("step_sig" if with_signals else "step", [z], outs, ["z"], names)
+
+
+def _envelope_key(envelope):
+    return None if envelope is None else (envelope.theta, envelope.omega)
+
+
+def _chunk_function_ext(formation, dt: float, sample_every: int, method: str, expand, envelope) -> ca.Function:
+    """:func:`_chunk_function` with :class:`_Memory`: ``y = [x; k; mem]``."""
+    from .metrics import agg_block
+
+    expand = formation.n <= EXPAND_UP_TO if expand is None else bool(expand)
+    key = ("chunk_ext", float(dt), int(sample_every), method, expand, _envelope_key(envelope))
+    cache = formation.__dict__.setdefault("_sim_cache", {})
+    if key in cache:
+        return cache[key]
+    nx = formation.layout.size
+    block = agg_block(formation.signal_layout.block)
+    agg0 = ca.DM(initial_aggregate(formation.n, block))
+    nagg = agg0.numel()
+    mem = _Memory(formation, dt, envelope)
+    y = ca.MX.sym("y", nx + 1 + mem.size)                  # [x; k; mem]
+    x, k, m = y[:nx], y[nx], y[nx + 1:]
+    step = _step_function_ext(formation, dt, method, True, expand, envelope)
+    z, sig0 = step(ca.vertcat(x, agg0, k, m))
+    if sample_every > 1:
+        zz = ca.MX.sym("z", step.size1_in(0))
+        inner = ca.Function("step", [zz], [step(zz)[0]], ["z"], ["z_next"])
+        z = inner.fold(sample_every - 1)(z)
+    chunk = ca.Function("chunk", [y], [ca.vertcat(z[:nx], z[nx + nagg:]), ca.densify(sig0), z[nx:nx + nagg]],
+                        ["y"], ["y_next", "signals", "agg"])
+    cache[key] = chunk
+    cache[key + ("signals",)] = ca.Function("signals_at", [y], [ca.densify(step(ca.vertcat(x, agg0, k, m))[1])],
+                                            ["y"], ["signals"])
+    return chunk
+
+
 def _chunk_function(formation, dt: float, sample_every: int, method: str, expand: bool | None = None) -> ca.Function:
     """One stored interval: ``y = [x; k] -> (y_next, signals at its start, its aggregate)``.
 
@@ -333,13 +619,17 @@ def _chunk_function(formation, dt: float, sample_every: int, method: str, expand
     return chunk
 
 
-def _sim_function(formation, dt, sample_every, n_chunks, method) -> ca.Function:
+def _sim_function(formation, dt, sample_every, n_chunks, method, envelope=None) -> ca.Function:
     """The whole run: the chunk repeated with ``mapaccum`` (one CasADi call)."""
-    key = ("fixed", float(dt), int(sample_every), int(n_chunks), method)
+    key = ("fixed", float(dt), int(sample_every), int(n_chunks), method, _envelope_key(envelope))
     cache = formation.__dict__.setdefault("_sim_cache", {})
     if key in cache:
         return cache[key]
-    sim = _chunk_function(formation, dt, sample_every, method).mapaccum("sim", n_chunks)
+    if _extended(formation, envelope):
+        chunk = _chunk_function_ext(formation, dt, sample_every, method, None, envelope)
+    else:
+        chunk = _chunk_function(formation, dt, sample_every, method)
+    sim = chunk.mapaccum("sim", n_chunks)
     cache[key] = sim
     return sim
 
@@ -350,13 +640,21 @@ def _segments(n_chunks: int, progress) -> int:
     return next(d for d in range(min(20, n_chunks), 0, -1) if n_chunks % d == 0)
 
 
-def _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, backend="vm"):
+def _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, backend="vm", envelope=None):
     loop = None
+    ext = _extended(formation, envelope)
     if backend != "vm":
-        loop = native_loop(formation, dt, sample_every, method, required=(backend == "native"))
+        loop = native_loop(formation, dt, sample_every, method, required=(backend == "native"), envelope=envelope)
     segs = _segments(n_chunks, progress)
     per = n_chunks // segs
-    y = np.concatenate([x0, [0.0]])
+    nx = formation.layout.size
+    mem = _Memory(formation, dt, envelope) if ext else None
+    y = np.concatenate([x0, [0.0]] + ([mem.initial(formation, x0)] if ext else []))
+    flag = nx + 1 + mem.env.start if (ext and envelope is not None) else None
+
+    def left(rows) -> bool:
+        return flag is not None and bool(np.any(rows[:, flag] != 0))
+
     if loop is not None:
         Y, S, A = (np.empty((n_chunks, k)) for k in loop.sizes)
         m = 0
@@ -367,38 +665,62 @@ def _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, back
             if progress is not None:
                 progress((s + 1) / segs, f"{(s + 1) * per * sample_every} / {n_chunks * sample_every} steps")
             y = Y[m - 1] if m else y
-            if done < per:
+            if done < per or left(Y[m - 1:m] if m else Y[:0]):
                 break
-        X = np.vstack([x0, Y[:m, :-1]])
+        X = np.vstack([x0, Y[:m, :nx]])
         S, A = S[:m], A[:m]
+        Ys = Y[:m]
         used = "native"
     else:
         with _VM_LOCK:
-            sim = _sim_function(formation, dt, sample_every, per, method)
-        xs, sigs, aggs = [], [], []
+            sim = _sim_function(formation, dt, sample_every, per, method, envelope)
+        xs, sigs, aggs, ys = [], [], [], []
         for s in range(segs):
             with _VM_LOCK:
                 Y, Sg, Ag = sim(y)
             Y, Sg, Ag = np.array(Y), np.array(Sg), np.array(Ag)
-            xs.append(np.column_stack([y[:-1], Y[:-1, :-1]]))
+            xs.append(np.column_stack([y[:nx], Y[:nx, :-1]]))
+            ys.append(Y)
             sigs.append(Sg)
             aggs.append(Ag)
             y = Y[:, -1]
             if progress is not None:
                 progress((s + 1) / segs, f"{(s + 1) * per * sample_every} / {n_chunks * sample_every} steps")
-            if not np.all(np.isfinite(y)):
+            if not np.all(np.isfinite(y)) or left(Y.T[-1:]):
                 break
         X = np.concatenate(xs, axis=1).T
-        X = np.vstack([X, y[:-1]])
+        X = np.vstack([X, y[:nx]])
         S = np.concatenate(sigs, axis=1).T
         A = np.concatenate(aggs, axis=1).T
+        Ys = np.concatenate(ys, axis=1).T
         m = A.shape[0]                               # chunks actually run
         used = "vm"
+    stop = None
+    if flag is not None:
+        hit = np.nonzero(Ys[:, flag] != 0)[0]
+        if len(hit):
+            c = int(hit[0])
+            rec = Ys[c, flag:flag + 4]
+            stop = {"chunk": c, "time": float(rec[1]), "index": int(rec[2]), "value": float(rec[3])}
     with _VM_LOCK:
-        sig_T = np.array(formation.rhs(X[-1], m * sample_every * dt)[1]).ravel()
+        if ext:
+            y_last = np.concatenate([X[-1], [m * sample_every], Ys[m - 1, nx + 1:] if m else y[nx + 1:]])
+            sig_fn = _signals_function(formation, dt, sample_every, method, envelope)
+            sig_T = np.array(sig_fn(y_last)).ravel()
+        else:
+            sig_T = np.array(formation.rhs(X[-1], m * sample_every * dt)[1]).ravel()
     S = np.vstack([S, sig_T])
     time = np.arange(m + 1) * (sample_every * dt)
-    return {"time": time, "x": X, "signals": S, "agg": A, "steps": np.full(m, sample_every), "backend": used}
+    return {"time": time, "x": X, "signals": S, "agg": A, "steps": np.full(m, sample_every), "backend": used,
+            "envelope_stop": stop}
+
+
+def _signals_function(formation, dt, sample_every, method, envelope) -> ca.Function:
+    """``y = [x; k; mem] -> signals`` of the extended chunk (the last sample's signals)."""
+    _chunk_function_ext(formation, dt, sample_every, method, None, envelope)
+    expand = formation.n <= EXPAND_UP_TO
+    return formation._sim_cache[("chunk_ext", float(dt), int(sample_every), method, expand,
+                                 _envelope_key(envelope), "signals")]
 
 
 # ---------------------------------------------------------------------- backends
@@ -431,25 +753,33 @@ def resolve_backend(backend: str | None) -> str:
     return backend
 
 
-def native_chunk(formation, dt: float, sample_every: int, method: str) -> ca.Function:
+def native_chunk(formation, dt: float, sample_every: int, method: str, envelope=None) -> ca.Function:
     """The chunk function the compiled path compiles (flat up to :data:`NATIVE_EXPAND_UP_TO` drones)."""
-    return _chunk_function(formation, dt, sample_every, method, expand=formation.n <= NATIVE_EXPAND_UP_TO)
+    expand = formation.n <= NATIVE_EXPAND_UP_TO
+    if _extended(formation, envelope):
+        return _chunk_function_ext(formation, dt, sample_every, method, expand, envelope)
+    return _chunk_function(formation, dt, sample_every, method, expand=expand)
 
 
-def native_loop(formation, dt: float, sample_every: int, method: str, *, required: bool = False):
+def native_loop(formation, dt: float, sample_every: int, method: str, *, required: bool = False,
+                envelope=None):
     """The compiled chunk loop of these settings (:class:`symform.native.NativeLoop`), or ``None``.
 
     Built once per formation and settings (the library itself is cached on disk by the hash
     of its source). ``None`` - after one warning per reason - when it cannot be had and
     ``required`` is false; with ``required``, :class:`~symform.native.NativeUnavailable`.
+    With an ``envelope`` the loop also stops after the chunk in which the state left it.
     """
-    key = ("native", float(dt), int(sample_every), method)
+    key = ("native", float(dt), int(sample_every), method, _envelope_key(envelope))
     with _VM_LOCK:
         cache = formation.__dict__.setdefault("_sim_cache", {})
         if key in cache:
             return cache[key]
+        stop = -1
+        if envelope is not None:
+            stop = formation.layout.size + 1 + _Memory(formation, dt, envelope).env.start
         try:
-            loop = native.compile_loop(native_chunk(formation, dt, sample_every, method))
+            loop = native.compile_loop(native_chunk(formation, dt, sample_every, method, envelope), stop=stop)
         except native.NativeUnavailable as exc:
             if required:
                 raise
@@ -490,20 +820,75 @@ def _run_cvodes(formation, x0, dt, horizon, sample_every, n_chunks):
             "steps": np.ones(n_chunks, dtype=int)}
 
 
+def _entry_name(formation, flat: int) -> tuple[int, str]:
+    """Drone (1-based) and signal of a flat state index, e.g. ``(2, "omega.roll")``."""
+    size = formation.layout.block.size
+    drone, k = divmod(int(flat), size)
+    label = formation.law.state.labels()[k]
+    return drone + 1, label
+
+
 def _check_finite(result, formation) -> None:
     bad_rows = np.nonzero(~np.all(np.isfinite(result.x), axis=1))[0]
     if len(bad_rows) == 0:
         return
     r = bad_rows[0]
     labels = formation.layout.labels()
-    bad = [labels[k] for k in np.nonzero(~np.isfinite(result.x[r]))[0][:5]]
+    where = np.nonzero(~np.isfinite(result.x[r]))[0]
+    bad = [labels[k] for k in where[:5]]
+    drone, signal = _entry_name(formation, where[0])
     t_bad = result.time[r]
     t_ok = result.time[r - 1] if r > 0 else None
     raise IntegrationError(
         f"the simulation diverged: non-finite state at t = {t_bad:.6g} s (last finite sample at "
-        f"t = {t_ok:.6g} s) in {', '.join(bad)}. Try a smaller dt (the explicit method is "
-        f"stable only for |lambda| dt below about 2.8 for rk4, 2 for euler), or check the gains.",
+        f"t = {t_ok:.6g} s), first in drone {drone}, signal {signal} ({', '.join(bad)}). Try a smaller dt "
+        f"(the explicit method is stable only for |lambda| dt below about 2.8 for rk4, 2 for euler), or check "
+        f"the gains. exc.result holds the {r} finite samples up to t = {t_ok:.6g} s.",
         result=result.truncated(r))
+
+
+def _check_envelope_x0(formation, x0: np.ndarray, envelope) -> None:
+    for name, bound, unit in (("theta", envelope.theta, "rad"), ("omega", envelope.omega, "rad/s")):
+        if bound is None:
+            continue
+        v = formation.layout.get(x0, name)                # (N, 3)
+        out = np.argwhere(np.abs(v) > bound)
+        if len(out):
+            i, a = out[0]
+            raise ParameterError(f"x0: expected an initial state inside the envelope |{name}| <= {bound:g} {unit}, "
+                                 f"received drone {i + 1} {name}.{AXES[a]} = {v[i, a]:.6g} {unit}")
+
+
+def _check_stop(result, formation, stop, envelope) -> None:
+    """Raise :class:`IntegrationError` for a non-finite state or an exit from the envelope, whichever came first."""
+    bad_rows = np.nonzero(~np.all(np.isfinite(result.x), axis=1))[0]
+    if stop is None and envelope is not None:          # cvodes: the stored samples only
+        for r in range(1, len(result.time)):
+            for name, bound in (("theta", envelope.theta), ("omega", envelope.omega)):
+                if bound is None:
+                    continue
+                v = result.layout.get(result.x[r], name)
+                out = np.argwhere(np.abs(v) > bound)
+                if len(out):
+                    i, a = out[0]
+                    stop = {"chunk": r - 1, "time": float(result.time[r]), "value": float(v[i, a]),
+                            "index": 6 * int(i) + (0 if name == "theta" else 3) + int(a)}
+                    break
+            if stop is not None:
+                break
+    if stop is not None and (len(bad_rows) == 0 or stop["time"] < result.time[bad_rows[0]]):
+        drone, rest = divmod(stop["index"], 6)
+        name, unit, bound = (("theta", "rad", envelope.theta) if rest < 3 else ("omega", "rad/s", envelope.omega))
+        axis = AXES[rest % 3]
+        keep = stop["chunk"] + 2                         # samples 0 .. the end of the chunk where it left
+        if len(bad_rows):
+            keep = min(keep, int(bad_rows[0]))           # never a non-finite sample in what is kept
+        t_keep = float(result.time[min(keep, len(result.time)) - 1])
+        raise IntegrationError(
+            f"the state left the envelope at t = {stop['time']:.6g} s: drone {drone + 1}, signal {name}.{axis} = "
+            f"{stop['value']:.6g} {unit} (envelope |{name}| <= {bound:g} {unit}). The run stopped; exc.result "
+            f"holds the samples up to t = {t_keep:.6g} s.", result=result.truncated(keep))
+    _check_finite(result, formation)
 
 
 # ---------------------------------------------------------------------- the result
@@ -559,7 +944,7 @@ class SimulationResult:
 
     @property
     def agg_layout(self) -> FormationLayout:
-        return FormationLayout(AGG_BLOCK, self.n)
+        return FormationLayout(agg_block(self.signal_layout.block), self.n)
 
     def state(self, name: str) -> np.ndarray:
         """State field of every drone, shape (n_s, N, size)."""
@@ -589,20 +974,30 @@ class SimulationResult:
 
     # -------------------------------------------------------------- files
     def save(self, path: str | Path) -> tuple[Path, Path]:
-        """Write ``path.npz`` (arrays) and ``path.json`` (metadata and layouts), atomically."""
+        """Write ``path.npz`` (arrays) and ``path.json`` (metadata and layouts), each atomically.
+
+        Each file is written to a temporary name and renamed into place
+        (:func:`symform.fileio.atomic_write`), the JSON last; the JSON records the SHA-256 of
+        the npz, so :meth:`load` detects a pair from two different saves (one interrupted
+        between the two renames).
+        """
+        import hashlib
+        import io
+
+        from .fileio import write_bytes, write_text
+
         npz, js = _paths(path)
         npz.parent.mkdir(parents=True, exist_ok=True)
-        tmp = npz.with_name(npz.name + ".tmp")
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, time=self.time, x=self.x, signals=self.signals,
-                                aggregates=self.aggregates, steps_per_chunk=self.steps_per_chunk)
-        tmp.replace(npz)
+        buf = io.BytesIO()
+        np.savez_compressed(buf, time=self.time, x=self.x, signals=self.signals,
+                            aggregates=self.aggregates, steps_per_chunk=self.steps_per_chunk)
+        data = buf.getvalue()
+        write_bytes(npz, data)
         doc = {"format": "symform-result", "version": 1, "meta": self.meta,
                "layout": self.layout.to_dict(), "signal_layout": self.signal_layout.to_dict(),
-               "arrays": {"time": "s", "x": self.layout.labels(), "signals": self.signal_layout.labels()}}
-        tmp = js.with_name(js.name + ".tmp")
-        tmp.write_text(json.dumps(doc, indent=1, default=_json_default))
-        tmp.replace(js)
+               "arrays": {"time": "s", "x": self.layout.labels(), "signals": self.signal_layout.labels()},
+               "npz_sha256": hashlib.sha256(data).hexdigest()}
+        write_text(js, json.dumps(doc, indent=1, default=_json_default))
         return npz, js
 
     @classmethod
@@ -620,6 +1015,14 @@ class SimulationResult:
             raise ResultFileError(f"{js}: expected JSON written by symform, received invalid JSON ({exc})") from None
         if doc.get("format") != "symform-result":
             raise ResultFileError(f"{js}: expected format 'symform-result', received {doc.get('format')!r}")
+        if "npz_sha256" in doc:
+            import hashlib
+
+            digest = hashlib.sha256(npz.read_bytes()).hexdigest()
+            if digest != doc["npz_sha256"]:
+                raise ResultFileError(f"cannot load result {path}: expected {npz.name} with SHA-256 "
+                                      f"{doc['npz_sha256'][:16]}… as recorded in {js.name}, received one with "
+                                      f"{digest[:16]}… (the two files come from different saves)")
         with np.load(npz, allow_pickle=False) as d:
             arrays = {k: d[k] for k in ("time", "x", "signals", "aggregates", "steps_per_chunk")}
         return cls(layout=FormationLayout.from_dict(doc["layout"]),
@@ -636,11 +1039,11 @@ class SimulationResult:
         if what in ("signals", "all"):
             cols.append(self.signals)
             labels += ["sig:" + s if what == "all" and s in labels else s for s in self.signal_layout.labels()]
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        np.savetxt(tmp, np.hstack(cols), delimiter=",", header=",".join(labels), comments="", fmt="%.17g")
-        tmp.replace(path)
-        return path
+        from .fileio import atomic_write
+
+        table = np.hstack(cols)
+        return atomic_write(Path(path), lambda fh: np.savetxt(fh, table, delimiter=",", header=",".join(labels),
+                                                              comments="", fmt="%.17g"))
 
 
 def _paths(path) -> tuple[Path, Path]:

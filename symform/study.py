@@ -7,8 +7,9 @@ sizes metric by metric against tolerances stated in :data:`STEP_TOLERANCES`.
 from __future__ import annotations
 
 import os
+import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -18,7 +19,7 @@ from . import metrics as metrics_mod
 from .scenario import Scenario
 from .simulate import SimulationResult, native_loop, resolve_backend, simulate
 
-__all__ = ["Run", "run_protocols", "STEP_TOLERANCES", "StepCheckRow", "step_check"]
+__all__ = ["Run", "run_protocols", "RunsInterrupted", "STEP_TOLERANCES", "StepCheckRow", "step_check"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -36,36 +37,77 @@ class Run:
         return f"{self.protocol} ({self.omega_dot}, dt={self.dt:g} s)"
 
 
+class RunsInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`run_protocols`: the runs that had finished are in :attr:`finished`.
+
+    A :class:`KeyboardInterrupt`, so code that does not know it still stops. ``kept`` lists
+    files a caller wrote for the finished runs (filled in by the caller, e.g. the CLI).
+    """
+
+    def __init__(self, finished: dict, pending: list, kept: list | None = None):
+        super().__init__(f"interrupted: {len(finished)} run(s) finished, {len(pending)} not")
+        self.finished = finished
+        self.pending = pending
+        self.kept = list(kept or [])
+
+
+class _Cancelled(Exception):
+    """Raised inside a worker (from simulate's progress hook) to stop a run after Ctrl-C."""
+
+
 def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float | None = None,
                   protocols=None, progress: Callable[[str], None] | None = None,
-                  workers: int | None = None, backend: str | None = None) -> dict[str, Run]:
+                  workers: int | None = None, backend: str | None = None,
+                  on_done: Callable[[Run], None] | None = None,
+                  on_error: Callable[[str, Exception], None] | None = None) -> dict[str, Run]:
     """Simulate each protocol of ``scenario``; returns ``{protocol name: Run}`` (in protocol order).
 
     ``omega_dot`` overrides the scenario's ``Omega_id'`` mode; ``dt`` its step (the stored
-    sample period is kept: ``sample_every`` scales with it).
+    sample period is kept: ``sample_every`` scales with it). The scenario's faults and
+    envelope (``sim.envelope``) apply to every run.
 
     ``workers``: protocols simulated at the same time, in threads (default: one per core, at
     most one per protocol). The compiled path releases the GIL while it integrates, so the
     runs share the cores; with the VM backend (or ``workers=1``) they run one after the
     other. Results do not depend on it: each run is the same deterministic computation.
     ``backend`` is passed to :func:`~symform.simulate.simulate`.
+
+    ``on_done(run)`` is called (in the calling thread) as each run finishes, so a caller can
+    save it at once. ``on_error(name, exc)``: when given, a run that fails with
+    :class:`~symform.errors.IntegrationError` is handed to it (``exc.result`` holds what was
+    computed) and left out of the result instead of stopping the study.
+
+    Raises
+    ------
+    RunsInterrupted
+        On Ctrl-C, with the runs that had finished (running ones stop at their next progress
+        segment, a twentieth of a run at most).
     """
+    from .errors import IntegrationError
+
     sim = scenario.sim
     step = sim.dt if dt is None else dt
     every = max(1, int(round(sim.sample_every * sim.dt / step)))
     names = list(protocols or [c.name for c in scenario.protocols])
     changes = {} if omega_dot is None else {"omega_dot": omega_dot}
     backend = resolve_backend(backend)
+    envelope = sim.envelope
     jobs = []
     for name in names:                      # symbolic builds: in this thread, one at a time
         formation = scenario.formation(name, **changes)
         x0 = formation.initial_state(scenario.theta0, scenario.omega0)
         native_ok = sim.method != "cvodes" and backend != "vm" and (
-            native_loop(formation, step, every, sim.method, required=(backend == "native")) is not None)
+            native_loop(formation, step, every, sim.method, required=(backend == "native"),
+                        envelope=envelope) is not None)
         jobs.append((name, formation, x0, native_ok))
     if workers is None:
         workers = min(len(jobs), os.cpu_count() or 1)
     parallel = workers > 1 and len(jobs) > 1 and all(ok for *_, ok in jobs)
+    stop = threading.Event()
+
+    def segment(_fraction, _message):
+        if stop.is_set():
+            raise _Cancelled()
 
     def one(job):
         name, formation, x0, _ = job
@@ -73,19 +115,52 @@ def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float
         t0 = time.perf_counter()
         if progress:
             progress(f"  {name:5s} Omega_id' {mode:9s} dt={step:g} s: {sim.steps * sim.dt / step:.0f} steps ...")
-        result = simulate(formation, x0, dt=step, horizon=sim.horizon, sample_every=every, method=sim.method,
-                          meta={"scenario": scenario.name}, backend=backend)
+        try:
+            result = simulate(formation, x0, dt=step, horizon=sim.horizon, sample_every=every, method=sim.method,
+                              meta={"scenario": scenario.name}, backend=backend, progress=segment,
+                              envelope=envelope)
+        except IntegrationError as exc:
+            if on_error is None:
+                raise
+            return name, exc
         m = metrics_mod.compute(result, sim.window_start, sim.dtilde_threshold)
         if progress:
             progress(f"        {name} done in {time.perf_counter() - t0:.1f} s" if parallel
                      else f"        done in {time.perf_counter() - t0:.1f} s")
-        return Run(name, mode, step, result, m)
+        return name, Run(name, mode, step, result, m)
+
+    done: dict[str, Run] = {}
+
+    def finish(name, out):
+        if isinstance(out, Run):
+            if on_done is not None:
+                on_done(out)             # e.g. saved: a run counts as finished once that is complete
+            done[name] = out
+        else:
+            on_error(name, out)
 
     if not parallel:
-        return {job[0]: one(job) for job in jobs}
-    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="symform-protocol") as pool:
-        runs = list(pool.map(one, jobs))
-    return {r.protocol: r for r in runs}
+        try:
+            for job in jobs:
+                finish(*one(job))
+        except KeyboardInterrupt:
+            raise RunsInterrupted(dict(done), [n for n in names if n not in done]) from None
+        return {n: done[n] for n in names if n in done}
+    pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="symform-protocol")
+    try:
+        futures = [pool.submit(one, job) for job in jobs]
+        for fut in as_completed(futures):
+            finish(*fut.result())
+    except KeyboardInterrupt:
+        stop.set()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise RunsInterrupted(dict(done), [n for n in names if n not in done]) from None
+    except BaseException:
+        stop.set()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
+    return {n: done[n] for n in names if n in done}
 
 
 #: Tolerances of the step-size check, stated before looking at the numbers.

@@ -234,9 +234,11 @@ def write_recording(ctrl: DiscreteController, inputs: Sequence[ControllerInput],
         state = out.state
         rows_in.append(_input_row(inp, m))
         rows_out.append(_output_row(out))
+    from ..fileio import write_text
+
     pin, pout = folder / "example_input.txt", folder / "example_output.txt"
-    pin.write_text(head_in + _fmt_rows(rows_in))
-    pout.write_text(head_out + _fmt_rows(rows_out))
+    write_text(pin, head_in + _fmt_rows(rows_in))         # atomic: never a half-written recording
+    write_text(pout, head_out + _fmt_rows(rows_out))
     return pin, pout
 
 
@@ -305,8 +307,10 @@ def generate(spec: ControllerSpec, out: str | Path, *, recording: Sequence[Contr
         "README.md": render(templates.README, values),
         "controller.json": json.dumps(_manifest(ctrl, work), indent=1, sort_keys=True) + "\n",
     }
+    from ..fileio import write_text
+
     for name, text in files.items():
-        (folder / name).write_text(text)
+        write_text(folder / name, text)                   # atomic: never a half-written source file
     inputs = list(recording) if recording is not None else _default_recording(spec)
     write_recording(ctrl, inputs, folder)
     paths = tuple(folder / f.format(p=p) for f in FILES)

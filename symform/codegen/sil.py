@@ -216,6 +216,9 @@ def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backe
             raise ParameterError(f"max_in_degree: drone {i + 1} has {len(nbrs[i])} in-neighbours, expected "
                                  f"at most {specs[i].max_in_degree} slots")
 
+    if getattr(scenario, "faults", ()):
+        raise ParameterError(f"software-in-the-loop models the fault-free formation; expected a scenario "
+                             f"without [[faults]], received {len(scenario.faults)} fault(s)")
     formation = scenario.formation(protocol, omega_dot=specs[0].law.omega_dot)
     plant = _plant_period(formation, scenario, substeps, period)
     leader = scenario.leader.function()

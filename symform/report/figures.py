@@ -19,12 +19,12 @@ COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:b
 
 def save(fig, path: Path) -> Path:
     """Save without a timestamp or version stamp, so regenerating gives the same bytes."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    fig.savefig(tmp, dpi=110, format="png", metadata={"Software": None})
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    from ..fileio import atomic_write
+
+    try:
+        return atomic_write(Path(path), lambda fh: fig.savefig(fh, dpi=110, format="png", metadata={"Software": None}))
+    finally:
+        plt.close(fig)
 
 
 def attitude(runs: dict, path: Path) -> Path:

@@ -26,8 +26,6 @@ def write_html(markdown_path: Path) -> Path:
     title = md.splitlines()[0].lstrip("# ").strip() if md else "symform report"
     html = (f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{title}</title>"
             f"<style>{STYLE}</style></head><body>\n{body}\n</body></html>\n")
-    out = Path(markdown_path).with_suffix(".html")
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(html, encoding="utf-8")
-    tmp.replace(out)
-    return out
+    from ..fileio import write_text
+
+    return write_text(Path(markdown_path).with_suffix(".html"), html)

@@ -61,10 +61,10 @@ def _ratio_words(measured: float, paper: float) -> str:
 
 
 def _write(path: Path, text: str) -> Path:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
-    return path
+    """Write ``text`` atomically (a temporary file, then a rename): never a half-written report."""
+    from ..fileio import write_text
+
+    return write_text(path, text)
 
 
 def _metrics_doc(runs: dict[str, Run]) -> dict:
@@ -90,6 +90,13 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
         Also run the ``estimated`` mode / the half-step check (both on by default).
     verify : bool
         Run the derivation audit (:mod:`symform.verify.audit`) and write ``verification.json``.
+
+    A scenario with ``[[faults]]`` also gets a "Faults" section (:mod:`symform.report.faults`:
+    the metrics after the fault beside fault-free runs, the unreachable followers, a figure);
+    a run of it that diverges or leaves its envelope is reported there instead of stopping the
+    report; the audit's along-the-trajectory checks, which concern the fault-free loop, are
+    skipped. On Ctrl-C the metrics of the runs that finished are written to ``interrupted.json``
+    (the previous report files are left intact: every file is written atomically).
     """
     say = progress or (lambda s: None)
     out = Path(out)
@@ -98,22 +105,52 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
     sim = scenario.sim
     say(f"symform report: scenario {scenario.name!r}, {len(scenario.protocols)} protocols, "
         f"{sim.steps} steps of {sim.dt:g} s each")
+    finished: dict = {}
+    stopped: dict = {}
+
+    def stage(key: str, **kwargs) -> dict:
+        """One run_protocols stage, its finished runs remembered for an interruption."""
+        from ..study import RunsInterrupted
+
+        errors = stopped.setdefault(key, {})
+        on_error = (lambda name, exc: errors.__setitem__(name, exc)) if scenario.faults else None
+        try:
+            runs = run_protocols(scenario, progress=say, on_error=on_error, **kwargs)
+        except RunsInterrupted as exc:
+            finished[key] = exc.finished
+            exc.finished = {f"{k}/{n}": r for k, rs in finished.items() for n, r in rs.items()}
+            exc.kept = [str(_write(out / "interrupted.json", json.dumps(
+                {"scenario": scenario.name, "interrupted": True, "note": "metrics of the runs that finished "
+                 "before Ctrl-C; the other report files are those of the previous complete report, if any",
+                 "stages": {k: _metrics_doc(rs) for k, rs in finished.items()}}, indent=1) + "\n"))]
+            raise
+        finished[key] = runs
+        return runs
+
     say("[1/3] Omega_id' mode 'exact' (as the paper's analysis)")
-    main = run_protocols(scenario, omega_dot="exact", progress=say)
+    main = stage("exact", omega_dot="exact")
     fine = real = None
     if step_check_runs:
         say(f"[2/3] step-size check: dt/2 = {sim.dt / 2:g} s")
-        fine = run_protocols(scenario, omega_dot="exact", dt=sim.dt / 2, progress=say)
+        fine = stage("exact_dt_half", omega_dot="exact", dt=sim.dt / 2)
     if realisable:
         say("[3/3] Omega_id' mode 'estimated' (realisable)")
-        real = run_protocols(scenario, omega_dot="estimated", progress=say)
-    checks = step_check(main, fine) if fine else []
+        real = stage("estimated", omega_dot="estimated")
+    fault_doc = None
+    if scenario.faults:
+        from . import faults as faults_report
+
+        say("fault-free runs (the baseline of the Faults section)")
+        baseline = run_protocols(scenario.with_(faults=()), omega_dot="exact", progress=say)
+        fault_doc = faults_report.measure(scenario, main, baseline, stopped.get("exact"))
+        faults_report.figure(fault_doc, main, baseline, out / "faults.png", stopped.get("exact"))
+    checks = step_check({k: v for k, v in main.items() if k in fine}, fine) if fine else []
     audit = None
     if verify:
         from ..verify import audit as audit_mod
 
         say(f"derivation audit ({verify_points} random points per claim)")
-        traj = main["SIDO"].result if "SIDO" in main else None
+        traj = main["SIDO"].result if "SIDO" in main and not scenario.faults else None
         audit = audit_mod.run(scenario, n=verify_points, trajectory=traj, progress=say)
         audit.write(out / "verification.json")
 
@@ -136,6 +173,8 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
     }
     if real:
         doc["realisable"] = {"omega_dot": "estimated", "protocols": _metrics_doc(real)}
+    if fault_doc is not None:
+        doc["faults"] = fault_doc
     if checks:
         doc["step_check"] = {
             "dt_coarse": sim.dt, "dt_fine": sim.dt / 2, "passed": all(c.ok for c in checks),
@@ -144,7 +183,7 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
             "rows": [c.__dict__ | {"ok": c.ok} for c in checks],
         }
     metrics_path = _write(out / "metrics.json", json.dumps(doc, indent=1, sort_keys=False) + "\n")
-    md = _markdown(scenario, main, fine, real, checks, figs, time.perf_counter() - t_start, audit)
+    md = _markdown(scenario, main, fine, real, checks, figs, time.perf_counter() - t_start, audit, fault_doc)
     md_path = _write(out / "report.md", md)
     from .html import write_html
 
@@ -154,7 +193,7 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
 
 
 # ---------------------------------------------------------------------- markdown
-def _markdown(sc: Scenario, main, fine, real, checks, figs, wall, audit=None) -> str:
+def _markdown(sc: Scenario, main, fine, real, checks, figs, wall, audit=None, fault_doc=None) -> str:
     L: list[str] = []
     add = L.append
     names = list(main)
@@ -184,6 +223,12 @@ def _markdown(sc: Scenario, main, fine, real, checks, figs, wall, audit=None) ->
         for line in _audit_summary(audit):
             add(f"- {line}")
     add("")
+
+    # ---------------------------------------------------------------- faults
+    if fault_doc is not None:
+        from .faults import section as fault_section
+
+        L += fault_section(fault_doc, "faults.png")
 
     # ---------------------------------------------------------------- scenario
     add("## Scenario")
@@ -342,6 +387,8 @@ def _markdown(sc: Scenario, main, fine, real, checks, figs, wall, audit=None) ->
         add("|---" * (3 * len(tables) + 2) + "|")
         for name in names:
             for mode, runs in (("exact", main), ("estimated", real)):
+                if name not in runs:         # a run with faults that stopped (see the Faults section)
+                    continue
                 m = runs[name].metrics
                 add(f"| {name} | {mode} | "
                     + " | ".join(", ".join(fmt(v) for v in m.drone(i).tracking_error_max) for i in tables) + " | "
@@ -369,6 +416,8 @@ def _markdown(sc: Scenario, main, fine, real, checks, figs, wall, audit=None) ->
         for name in names:
             for metric in STEP_TOLERANCES:
                 rows = [c for c in checks if c.protocol == name and c.metric == metric]
+                if not rows:                 # a run with faults that stopped at one of the steps
+                    continue
                 c = max(rows, key=lambda r: r.change / r.tolerance)
                 ch = f"{c.change * 100:.3g} %" if c.kind == "rel" else f"{c.change:.3g} pp"
                 tol = f"{c.tolerance * 100:g} %" if c.kind == "rel" else f"{c.tolerance:.3g} pp"
@@ -567,7 +616,7 @@ def _summary(sc, main, fine, real, checks, tables, paper_cmp) -> list[str]:
                    + ").")
     if real:
         parts = []
-        for n in names:
+        for n in (n for n in names if n in real):
             a = max(max(main[n].metrics.drone(i).tracking_error_max) for i in tables)
             b = max(max(real[n].metrics.drone(i).tracking_error_max) for i in tables)
             parts.append(f"{n} ×{b / a:.3g}")

@@ -73,12 +73,11 @@ class Audit:
         return rows
 
     def write(self, path: str | Path) -> Path:
+        from ..fileio import write_text
+
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(self.to_json(), indent=1, default=_default) + "\n")
-        tmp.replace(path)
-        return path
+        return write_text(path, json.dumps(self.to_json(), indent=1, default=_default) + "\n")
 
     def failed_required(self) -> list[Verdict]:
         return [v for v in self.verdicts if v.required and not v.ok]
@@ -216,7 +215,7 @@ def _conditions_verdict(scenario, der, conds) -> Verdict:
 
 def _trajectory_verdicts(scenario, cert, result, audit) -> list[Verdict]:
     out = []
-    formation = scenario.formation("SIDO", omega_dot="exact") if "SIDO" in [c.name for c in scenario.protocols] else None
+    formation = scenario.formation("SIDO", omega_dot="exact", with_faults=False) if "SIDO" in [c.name for c in scenario.protocols] else None
     if formation is None or result.meta.get("law", {}).get("omega_dot") != "exact":
         return [statement("certificate_along_trajectory", "ours", "inequality", "SIDO/exact", None,
                           "not checked: the trajectory given is not a SIDO run in the exact mode")]
