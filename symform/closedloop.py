@@ -38,7 +38,6 @@ that an integrator's stages pass them along without formation-wide copies
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np

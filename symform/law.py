@@ -18,7 +18,7 @@ SIDO, IDO and COM are three :class:`LawConfig` values of the one :class:`DroneLa
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np

@@ -34,7 +34,7 @@ import casadi as ca
 import numpy as np
 
 from .errors import ParameterError
-from .layout import AXES, Block, FormationLayout
+from .layout import Block, FormationLayout
 
 __all__ = ["AGG_BLOCK", "accumulator", "initial_aggregate", "DroneMetrics", "Metrics", "compute",
            "DEFAULT_DTILDE_THRESHOLD", "FAULT_AGG_FIELDS", "agg_block"]

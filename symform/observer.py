@@ -108,8 +108,6 @@ class DifferentiatorConfig:
         for name, allowed in (("form", FORMS), ("gain_index", GAIN_INDEX), ("output", OUTPUTS)):
             if getattr(self, name) not in allowed:
                 p.add(name, "one of " + ", ".join(repr(a) for a in allowed), getattr(self, name))
-        if self.output == "z1" and n < 1:
-            p.add("output", "'v0' for order 0", self.output)
         p.raise_if_any(ParameterError)
         object.__setattr__(self, "order", n)
         object.__setattr__(self, "rho", tuple(map(tuple, rho.tolist())))

@@ -493,7 +493,7 @@ def test_regeneration_is_byte_identical(tmp_path):
     env = dict(os.environ, PYTHONHASHSEED="12345", PYTHONPATH=str(ROOT))
     subprocess.run([sys.executable, "-c", code, str(tmp_path / "c")], check=True, env=env, cwd=tmp_path)
     names = sorted(p.name for p in a.files)
-    assert names == sorted(p.name for p in (tmp_path / "c").iterdir())
+    assert names == sorted(p.name for p in b.files) == sorted(p.name for p in (tmp_path / "c").iterdir())
     for n in names:
         ref = (tmp_path / "a" / n).read_bytes()
         assert ref == (tmp_path / "b" / n).read_bytes() == (tmp_path / "c" / n).read_bytes(), n

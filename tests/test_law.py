@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import reference as ref
-from symform import law, model, observer
+from symform import model, observer
 from symform.errors import ParameterError
 from symform.law import DroneLaw, Gains, LawConfig, PROTOCOLS
 

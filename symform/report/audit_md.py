@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import sympy as sp
 
-from ..layout import AXES
 
 __all__ = ["section"]
 

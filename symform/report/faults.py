@@ -32,10 +32,10 @@ from typing import Callable
 import numpy as np
 
 from .. import __version__, metrics as metrics_mod
-from ..errors import IntegrationError, ParameterError
+from ..errors import ParameterError
 from ..faults import ActuatorFault, FaultSchedule, LinkLoss, Switch, describe_unreachable, whole_steps
 from ..scenario import Scenario
-from ..study import Run, run_protocols
+from ..study import run_protocols
 from . import figures
 
 __all__ = ["onset", "fault_window", "measure", "section", "figure", "build", "shrink"]
@@ -230,8 +230,8 @@ def section(doc: dict, figure_name: str | None = None, level: int = 2, title: st
               "|---|---|---|---|---|---|---|"] + per + [""]
     if figure_name:
         L += [f"![Tracking error, {doc['scenario']}]({figure_name})", "",
-              f"*‖Θ_i − Θ₀‖ of every drone (log scale), one panel per protocol; grey: the fault-free run's worst "
-              f"drone; shaded: when the faults act.*", ""]
+              "*‖Θ_i − Θ₀‖ of every drone (log scale), one panel per protocol; grey: the fault-free run's worst "
+              "drone; shaded: when the faults act.*", ""]
     return L
 
 

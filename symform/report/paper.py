@@ -21,7 +21,6 @@ import numpy as np
 from .. import __version__, paperdata
 from ..law import OMEGA_DOT_MODES
 from ..layout import AXES
-from ..metrics import AGG_BLOCK
 from ..scenario import Scenario
 from ..study import STEP_TOLERANCES, Run, run_protocols, step_check
 from . import figures
@@ -346,7 +345,7 @@ def _markdown(sc: Scenario, main, fine, real, checks, figs, wall, audit=None, fa
             lasts.append(fmt(m.last_violation_time))
         add(f"| {name} | " + " | ".join(cells) + " | " + ", ".join(lasts) + " |")
     add("")
-    add(f"Violations in the steady-state window: "
+    add("Violations in the steady-state window: "
         + "; ".join(f"{n}: " + ", ".join(f"drone {i} {fmt(main[n].metrics.drone(i).saturation_violation_pct_window)} %"
                                          for i in tables) for n in names) + ".")
     add("")

@@ -33,9 +33,9 @@ import numpy as np
 import sympy as sp
 
 from ..bridge import function_to_sympy
-from ..law import LawConfig, PROTOCOLS
+from ..law import LawConfig
 from ..layout import AXES
-from .claims import Claim, Space, _simplify, sympy_name
+from .claims import _simplify, sympy_name
 from .setting import DroneSetting
 
 __all__ = ["Derivation", "derive", "conditions", "Certificate", "certify", "vdot_along"]
@@ -107,7 +107,7 @@ def _z_w(st: DroneSetting):
 def derive(cfg: LawConfig) -> Derivation:
     """Compute ``A``, ``B`` for one follower and prove ``z' = A z + B w`` (see module docstring)."""
     st = DroneSetting(cfg)
-    s, v, e = st.law.sym, st.v, st.e
+    s, e = st.law.sym, st.e
     zs, ws = _z_w(st)
     # new coordinates for theta and omega: E~_theta and E~_omega themselves
     Et, Eo = ca.SX.sym("Et", 3), ca.SX.sym("Eo", 3)
