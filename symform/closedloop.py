@@ -637,17 +637,7 @@ class Formation:
 
         n = self.n
         r, c = _nz(self.faults.union_intended)
-        if len(r) == 0:
-            return ca.MX(ca.DM.zeros(1, n))
-        e = len(r)
-        inc = np.zeros((n, e))
-        inc[r, np.arange(e)] = 1.0
-        inc[c, np.arange(e)] = -1.0
-        diff = _dense_times_sparse(theta, inc)                 # 3 x E: Theta_i - Theta_j per edge
-        tgt = np.zeros((e, n))
-        tgt[np.arange(e), r] = 1.0
-        sq = ca.sum1(diff * diff) * ca.reshape(w_int, 1, e)
-        return ca.sqrt(_dense_times_sparse(sq, tgt))
+        return _edge_consistency(theta, r, c, n, w_int)
 
     def _fault_rhs(self, signals: bool) -> ca.Function:
         """The continuous-time view ``(x, t) -> (xdot[, signals])`` of a formation with faults.
@@ -709,17 +699,7 @@ class Formation:
         """
         A = self.topology.adjacency
         ii, jj = np.nonzero(A)
-        n = self.n
-        if len(ii) == 0:
-            return ca.MX(ca.DM.zeros(1, n))
-        e = len(ii)
-        inc = np.zeros((n, e))
-        inc[ii, np.arange(e)] = 1.0
-        inc[jj, np.arange(e)] = -1.0
-        diff = _dense_times_sparse(theta, inc)              # 3 x E: Theta_i - Theta_j per edge
-        w = np.zeros((e, n))
-        w[np.arange(e), ii] = A[ii, jj]
-        return ca.sqrt(_dense_times_sparse(ca.sum1(diff * diff), w))     # 1 x N
+        return _edge_consistency(theta, ii, jj, self.n, A[ii, jj])
 
     # ------------------------------------------------------------------
     def initial_state(self, theta, omega, t0: float = 0.0) -> np.ndarray:
@@ -815,6 +795,27 @@ def _columns(idx: np.ndarray, n: int):
     if np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
         return slice(int(idx[0]), int(idx[0]) + len(idx))
     return idx.tolist()
+
+
+def _edge_consistency(theta, r, c, n: int, w):
+    """``sqrt(sum_e w_e |Theta_r(e) - Theta_c(e)|^2)`` summed into the receiving drone ``r(e)``, edge
+    by edge (no cancellation). ``theta``: MX (3, N); ``w``: the edge weights, constants (NumPy,
+    folded into the sparse sum) or an MX of E run-time weights. Returns MX (1, N), dense."""
+    e = len(r)
+    if e == 0:
+        return ca.MX(ca.DM.zeros(1, n))
+    inc = np.zeros((n, e))
+    inc[r, np.arange(e)] = 1.0
+    inc[c, np.arange(e)] = -1.0
+    diff = _dense_times_sparse(theta, inc)                 # 3 x E: Theta_i - Theta_j per edge
+    sq = ca.sum1(diff * diff)                              # 1 x E
+    tgt = np.zeros((e, n))
+    if isinstance(w, np.ndarray):
+        tgt[np.arange(e), r] = w
+    else:
+        tgt[np.arange(e), r] = 1.0
+        sq = sq * ca.reshape(w, 1, e)
+    return ca.sqrt(_dense_times_sparse(sq, tgt))
 
 
 def _dense_times_sparse(X, M: np.ndarray, Z=None):

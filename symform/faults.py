@@ -154,22 +154,10 @@ class _Fault:
         p.raise_if_any(ScenarioError)
 
 
-@dataclass(frozen=True)
-class LinkLoss(_Fault):
-    """The link ``edge = (source, target)`` carries nothing on ``[start, end)``.
+class _Span:
+    """A fault acting on ``[start, end)`` (``end = None``: to the end of the run)."""
 
-    ``source`` 0 is the leader (the pinning ``b_target,0``). ``end = None``: not restored. Times in s.
-    """
-
-    edge: tuple
-    start: float
-    end: float | None = None
-    kind = "link_loss"
-
-    def _check(self, p: ProblemList, where: str) -> None:
-        e = _edge(p, f"{where}.edge", self.edge, weight=False)
-        if e is not None:
-            object.__setattr__(self, "edge", e[:2])
+    def _check_span(self, p: ProblemList, where: str) -> None:
         s = _time(p, f"{where}.start", self.start)
         end = _time(p, f"{where}.end", self.end, optional=True)
         if s is not None:
@@ -184,6 +172,25 @@ class LinkLoss(_Fault):
 
     def times(self) -> list:
         return [self.start] + ([self.end] if self.end is not None else [])
+
+
+@dataclass(frozen=True)
+class LinkLoss(_Fault, _Span):
+    """The link ``edge = (source, target)`` carries nothing on ``[start, end)``.
+
+    ``source`` 0 is the leader (the pinning ``b_target,0``). ``end = None``: not restored. Times in s.
+    """
+
+    edge: tuple
+    start: float
+    end: float | None = None
+    kind = "link_loss"
+
+    def _check(self, p: ProblemList, where: str) -> None:
+        e = _edge(p, f"{where}.edge", self.edge, weight=False)
+        if e is not None:
+            object.__setattr__(self, "edge", e[:2])
+        self._check_span(p, where)
 
     def describe(self) -> str:
         s, t = self.edge
@@ -278,7 +285,7 @@ class Delay(_Fault):
 
 
 @dataclass(frozen=True)
-class ActuatorFault(_Fault):
+class ActuatorFault(_Fault, _Span):
     """On ``[start, end)`` drone ``drone`` (1-based) applies ``effectiveness * sat(U)`` on ``axis``."""
 
     drone: int
@@ -298,20 +305,7 @@ class ActuatorFault(_Fault):
             p.add(f"{where}.effectiveness", "a number in [0, 1] (the share of the torque still applied)", e)
         else:
             object.__setattr__(self, "effectiveness", float(e))
-        s = _time(p, f"{where}.start", self.start)
-        end = _time(p, f"{where}.end", self.end, optional=True)
-        if s is not None:
-            object.__setattr__(self, "start", s)
-        if self.end is not None and end is not None:
-            object.__setattr__(self, "end", end)
-            if s is not None and not end > s:
-                p.add(f"{where}.end", f"a time after start = {s:g} s", end)
-
-    def active(self, t: float) -> bool:
-        return self.start <= t and (self.end is None or t < self.end)
-
-    def times(self) -> list:
-        return [self.start] + ([self.end] if self.end is not None else [])
+        self._check_span(p, where)
 
     def describe(self) -> str:
         span = f"from {self.start:g} s" + (f" to {self.end:g} s" if self.end is not None else "")

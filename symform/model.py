@@ -149,6 +149,26 @@ def angular_acceleration(omega, u_applied, d, inertia):
 DISTURBANCE_SYMBOLS = ("phi", "theta", "psi", "dphi", "dtheta", "dpsi", "t")
 
 
+def _parse_axes(obj, what: str, symbols, expected: str) -> None:
+    """Parse ``obj.roll/pitch/yaw`` with the restricted grammar of :mod:`symform.expr` into
+    ``obj._parsed``; every axis's problem is gathered before one ParameterError is raised."""
+    from .expr import parse
+
+    parsed = []
+    errors = ProblemList(what)
+    for ax in AXES:
+        text = getattr(obj, ax)
+        if not isinstance(text, str):
+            errors.add(f"{what}.{ax}", expected, text)
+            continue
+        try:
+            parsed.append(parse(text, symbols, field=f"{what}.{ax}"))
+        except ValueError as exc:
+            errors.note(str(exc))
+    errors.raise_if_any(ParameterError)
+    object.__setattr__(obj, "_parsed", tuple(parsed))
+
+
 @dataclass(frozen=True)
 class Disturbance:
     """The lumped disturbance D_i(Theta_i, Omega_i, t), one expression per axis.
@@ -164,21 +184,7 @@ class Disturbance:
     _parsed: tuple = field(default=(), init=False, repr=False, compare=False)
 
     def __post_init__(self):
-        from .expr import parse
-
-        parsed = []
-        errors = ProblemList("disturbance")
-        for ax in AXES:
-            text = getattr(self, ax)
-            if not isinstance(text, str):
-                errors.add(f"disturbance.{ax}", "an expression string", text)
-                continue
-            try:
-                parsed.append(parse(text, DISTURBANCE_SYMBOLS, field=f"disturbance.{ax}"))
-            except ValueError as exc:
-                errors.note(str(exc))
-        errors.raise_if_any(ParameterError)
-        object.__setattr__(self, "_parsed", tuple(parsed))
+        _parse_axes(self, "disturbance", DISTURBANCE_SYMBOLS, "an expression string")
 
     @property
     def expressions(self):
@@ -215,21 +221,7 @@ class Leader:
     _parsed: tuple = field(default=(), init=False, repr=False, compare=False)
 
     def __post_init__(self):
-        from .expr import parse
-
-        parsed = []
-        errors = ProblemList("leader")
-        for ax in AXES:
-            text = getattr(self, ax)
-            if not isinstance(text, str):
-                errors.add(f"leader.{ax}", "an expression string of t", text)
-                continue
-            try:
-                parsed.append(parse(text, ("t",), field=f"leader.{ax}"))
-            except ValueError as exc:
-                errors.note(str(exc))
-        errors.raise_if_any(ParameterError)
-        object.__setattr__(self, "_parsed", tuple(parsed))
+        _parse_axes(self, "leader", ("t",), "an expression string of t")
 
     @property
     def expressions(self):

@@ -9,6 +9,17 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_TXT = ROOT.parent / "shared" / "paper.txt"
 
+#: A scenario small enough for CLI and file tests: 20 steps of 1e-3 s, a sample every 10 steps
+#: (samples at t = 0, 0.01, 0.02 s), two protocols.
+TINY = """\
+name = "tiny"
+protocols = ["SIDO", "COM"]
+[simulation]
+dt = 0.001
+horizon = 0.02
+sample_every = 10
+"""
+
 
 @pytest.fixture
 def rng():
@@ -20,12 +31,16 @@ import sys
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/reference.py, the independent transcription
 
 
-def hand_rk4(formation, x0, dt, n):
-    """Classical RK4 over ``formation.rhs``, stepped from Python: the reference for the one-call paths."""
-    f = lambda x, t: np.array(formation.rhs(x, t)[0]).ravel()  # noqa: E731
+def hand_rk4(formation, x0, dt, n, rhs_of_step=None):
+    """Classical RK4 over ``formation.rhs``, stepped from Python: the reference for the one-call paths.
+
+    ``rhs_of_step(k)``, if given, returns the CasADi rhs to use for step k instead (a fault
+    schedule switching the closed loop); ``formation`` is then unused.
+    """
     x, out = np.array(x0, float), [np.array(x0, float)]
     for k in range(n):
-        t = k * dt
+        t, F = k * dt, (rhs_of_step(k) if rhs_of_step is not None else formation.rhs)
+        f = lambda xx, tt: np.array(F(xx, tt)[0]).ravel()  # noqa: E731
         k1 = f(x, t)
         k2 = f(x + dt / 2 * k1, t + dt / 2)
         k3 = f(x + dt / 2 * k2, t + dt / 2)

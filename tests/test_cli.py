@@ -15,21 +15,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import ROOT, TINY
 from symform import scenario as scn
 from symform.cli import main
 from symform.simulate import SimulationResult
 
-ROOT = Path(__file__).resolve().parents[1]      # the checkout holding the symform package
-
-# 20 steps of 1e-3 s, a sample every 10 steps: samples at t = 0, 0.01, 0.02 s
-TINY = """\
-name = "tiny"
-protocols = ["SIDO", "COM"]
-[simulation]
-dt = 0.001
-horizon = 0.02
-sample_every = 10
-"""
 TINY_TIMES = [0.0, 0.01, 0.02]
 METRIC_KEYS = ("tracking_error_max", "tracking_error_rms", "consistency_error_max",
                "consistency_error_rms", "saturation_violation_pct")

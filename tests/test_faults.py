@@ -19,6 +19,7 @@ import warnings
 import numpy as np
 import pytest
 
+from conftest import hand_rk4
 from symform import faults as fl
 from symform import graph, metrics, native, scenario
 from symform.closedloop import Formation
@@ -40,17 +41,7 @@ def formation(faults=(), protocol="SIDO", topology=None):
 
 def rk4(rhs_of_step, x0, n, dt=DT):
     """Hand-rolled RK4 stepping from Python; ``rhs_of_step(k)`` is the CasADi rhs used for step k."""
-    x, out = np.array(x0, float), [np.array(x0, float)]
-    for k in range(n):
-        t, F = k * dt, rhs_of_step(k)
-        f = lambda xx, tt: np.array(F(xx, tt)[0]).ravel()  # noqa: E731
-        k1 = f(x, t)
-        k2 = f(x + dt / 2 * k1, t + dt / 2)
-        k3 = f(x + dt / 2 * k2, t + dt / 2)
-        k4 = f(x + dt * k3, t + dt)
-        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        out.append(x)
-    return np.array(out)
+    return hand_rk4(None, x0, dt, n, rhs_of_step)
 
 
 def close(a, b):

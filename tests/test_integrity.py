@@ -16,20 +16,13 @@ import numpy as np
 import pytest
 
 import symform
+from conftest import TINY
 from symform import fileio, scenario, study
 from symform.cli import main
 from symform.errors import ResultFileError
 from symform.simulate import SimulationResult, simulate
 
 ROOT = Path(symform.__file__).resolve().parent
-TINY = """\
-name = "tiny"
-protocols = ["SIDO", "COM"]
-[simulation]
-dt = 0.001
-horizon = 0.02
-sample_every = 10
-"""
 
 
 @pytest.fixture(scope="module")

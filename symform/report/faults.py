@@ -23,7 +23,6 @@ What is measured, per protocol (every number from the simulation's per-step accu
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -37,6 +36,7 @@ from ..faults import ActuatorFault, FaultSchedule, LinkLoss, Switch, describe_un
 from ..scenario import Scenario
 from ..study import run_protocols
 from . import figures
+from .numbers import fmt as _fmt  # one number format for every report
 
 __all__ = ["onset", "fault_window", "measure", "section", "figure", "build", "shrink"]
 
@@ -141,19 +141,6 @@ def measure(scenario: Scenario, runs: dict, baseline: dict | None = None, errors
 
 
 # ---------------------------------------------------------------------- markdown
-def _fmt(x, digits: int = 3) -> str:
-    if x is None:
-        return "—"
-    x = float(x)
-    if x == 0:
-        return "0"
-    if not math.isfinite(x):
-        return str(x)
-    if 1e-3 <= abs(x) < 1e4:
-        return f"{x:.{digits}g}"
-    return f"{x:.{digits - 1}e}"
-
-
 def _ratio(a, b) -> str:
     if a is None or b is None or b == 0:
         return "—"

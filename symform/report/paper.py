@@ -8,7 +8,6 @@ paper's values stand beside them and every disagreement is stated.
 from __future__ import annotations
 
 import json
-import math
 import platform
 import time
 from dataclasses import dataclass
@@ -24,6 +23,7 @@ from ..layout import AXES
 from ..scenario import Scenario
 from ..study import STEP_TOLERANCES, Run, run_protocols, step_check
 from . import figures
+from .numbers import fmt
 
 __all__ = ["build", "ReportFiles"]
 
@@ -34,20 +34,6 @@ class ReportFiles:
     markdown: Path
     metrics: Path
     figures: tuple
-
-
-def fmt(x, digits: int = 3) -> str:
-    """Compact number: ``1.87e-05``, ``0.015``, ``0``, ``—`` for None."""
-    if x is None:
-        return "—"
-    x = float(x)
-    if x == 0:
-        return "0"
-    if not math.isfinite(x):
-        return str(x)
-    if 1e-3 <= abs(x) < 1e4:
-        return f"{x:.{digits}g}"
-    return f"{x:.{digits - 1}e}"
 
 
 def _ratio_words(measured: float, paper: float) -> str:
