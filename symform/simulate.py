@@ -249,7 +249,8 @@ def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int
         from .stability import step_limit
         from .errors import StabilityWarning
 
-        lim = step_limit(formation.topology, formation.gains, method, antisat=formation.config.antisat)
+        lim = step_limit(formation.topology, formation.gains, method, antisat=formation.config.antisat,
+                         faults=faults, horizon=float(horizon))
         if dt > lim.dt_max:
             import warnings
 

@@ -29,6 +29,13 @@ observer and differentiator (slow gains; their sliding-mode terms chatter with a
 that shrinks with dt rather than setting a stability limit; that is what
 :func:`symform.study.step_check` measures).
 
+Faults (:mod:`symform.faults`): switches and link losses change ``c_i`` while they act, so
+the limit is the minimum over every graph a schedule puts in force (``step_limit(...,
+faults=...)``); a drone that receives from nobody holds its attitude and adds no mode; where
+some followers cannot be reached, ``C^{-1}(L + B)`` is singular and its null directions are
+neutral (``lambda = 0``, stable at any step). A delay makes the loop a delay equation and an
+actuator fault makes the law's cancellation inexact: neither is covered by this check.
+
 The stability regions
 ---------------------
 The methods of :mod:`symform.simulate` applied to ``x' = lambda x`` multiply ``x`` by
@@ -152,6 +159,7 @@ class Mode:
     dt_max: float         # s
     block: str            # "tracking errors (E~_theta, E~_omega)" or "auxiliary system (xi_theta, xi_omega)"
     gains: tuple          # (K_theta, K_omega, P_theta, P_omega, c) of the drone and axis
+    interval: tuple | None = None   # (start, end) s of the fault mode whose graph gives c; None: the whole run
 
 
 @dataclasses.dataclass(frozen=True)
@@ -199,6 +207,10 @@ class StepLimit:
         pairs = {(x.drone, x.axis) for x in self.modes
                  if math.isclose(x.dt_max, m.dt_max, rel_tol=1e-12)} - {(m.drone, m.axis)}
         where = f"drone {m.drone}, {m.axis}"
+        if m.interval is not None:
+            a, b = m.interval
+            where += f", while the graph in force from t = {a:g} s" + ("" if math.isinf(b) else f" to {b:g} s")
+            where += " holds"
         if pairs:
             where += f", and {len(pairs)} more drone/axis pair{'s' if len(pairs) > 1 else ''}"
         kt, ko, pt, po, c = m.gains
@@ -228,7 +240,8 @@ def _fmt_complex(z: complex) -> str:
     return f"{z.real:.4g} {'+' if z.imag >= 0 else '-'} {abs(z.imag):.4g}i"
 
 
-def step_limit(topology, gains, method: str = "rk4", *, antisat: bool = True) -> StepLimit:
+def step_limit(topology, gains, method: str = "rk4", *, antisat: bool = True, faults=None,
+               horizon: float = math.inf) -> StepLimit:
     """The largest stable fixed step of ``method`` for the loop of ``topology`` and ``gains``.
 
     Parameters
@@ -240,6 +253,13 @@ def step_limit(topology, gains, method: str = "rk4", *, antisat: bool = True) ->
         ``"rk4"`` or ``"euler"``.
     antisat : bool
         Include the auxiliary system's modes (protocols with anti-saturation, e.g. SIDO).
+    faults : symform.faults.FaultSchedule, optional
+        Switches and link losses change ``c_i`` while they act (each drone's law uses the
+        weights it receives): the modes of every graph the schedule puts in force before
+        ``horizon`` count, each tagged with its interval (:attr:`Mode.interval`). A drone that
+        receives from nobody (``c_i = 0``) holds its attitude and has no such mode. Not
+        covered: a delay (the loop is then a delay equation) and actuator faults (the law's
+        cancellation is then inexact) - see the module docstring.
 
     Returns
     -------
@@ -255,10 +275,25 @@ def step_limit(topology, gains, method: str = "rk4", *, antisat: bool = True) ->
     if len(per) != topology.n or not all(isinstance(g, Gains) for g in per):
         raise ParameterError(f"gains: expected one Gains or {topology.n} (one per drone), received "
                              f"{[type(g).__name__ for g in per]}")
-    c = topology.gain_sum
+    if faults is None or len(faults.modes) == 1:
+        graphs = [(None, topology.gain_sum)]
+    else:
+        graphs = [((m.start, m.end), m.in_degree + m.pinning) for m in faults.modes if m.start < horizon]
     cache: dict = {}
     modes = []
+    for interval, c in graphs:
+        modes += _modes(per, c, method, antisat, interval, cache)
+    limiting = min(modes, key=lambda m: m.dt_max)
+    fastest = max(modes, key=lambda m: abs(m.eigenvalue))
+    return StepLimit(method, limiting.dt_max, limiting, fastest, tuple(modes))
+
+
+def _modes(per, c, method: str, antisat: bool, interval, cache: dict) -> list:
+    """Every drone's and axis's modes for the gain sums ``c`` (drones with ``c_i = 0`` skipped)."""
+    modes = []
     for i, g in enumerate(per):
+        if c[i] == 0.0:
+            continue
         for k, axis in enumerate(AXES):
             key = (g.k_theta[k], g.k_omega[k], g.p_theta[k], g.p_omega[k], float(c[i]))
             if key not in cache:
@@ -274,14 +309,14 @@ def step_limit(topology, gains, method: str = "rk4", *, antisat: bool = True) ->
                     blocks = [("tracking errors (E~_theta, E~_omega)", A)]
                 cache[key] = [(name, lam, step_bound(lam, method))
                               for name, M in blocks for lam in np.linalg.eigvals(M)]
-            modes += [Mode(i + 1, axis, complex(lam), h, name, key) for name, lam, h in cache[key]]
-    limiting = min(modes, key=lambda m: m.dt_max)
-    fastest = max(modes, key=lambda m: abs(m.eigenvalue))
-    return StepLimit(method, limiting.dt_max, limiting, fastest, tuple(modes))
+            modes += [Mode(i + 1, axis, complex(lam), h, name, key, interval) for name, lam, h in cache[key]]
+    return modes
 
 
 def scenario_step_limit(scenario) -> StepLimit | None:
     """:func:`step_limit` of a scenario's graph, gains and method; ``None`` for ``cvodes`` (variable step).
+
+    With faults, every graph a switch or link loss puts in force before the horizon counts.
 
     The auxiliary system's modes count when any of the scenario's protocols has it.
     """
@@ -289,7 +324,13 @@ def scenario_step_limit(scenario) -> StepLimit | None:
     if method not in STABILITY_POLYNOMIALS:
         return None
     antisat = any(c.antisat for c in scenario.protocols)
-    return step_limit(scenario.topology, scenario.gains, method, antisat=antisat)
+    schedule = None
+    if scenario.faults:
+        from .faults import FaultSchedule
+
+        schedule = FaultSchedule(scenario.faults, scenario.topology)
+    return step_limit(scenario.topology, scenario.gains, method, antisat=antisat, faults=schedule,
+                      horizon=scenario.sim.horizon)
 
 
 def _outside_symform() -> int:

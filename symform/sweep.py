@@ -207,6 +207,10 @@ def batch_map(formation, x0s, *, dt: float, horizon: float, sample_every: int = 
 
 def _batch_function(formation, x0s, dt, horizon, sample_every, method, workers):
     """The mapped run function of :func:`batch_map` (built once per settings, cached)."""
+    if getattr(formation, "faults", None) is not None:
+        raise ParameterError(f"formation: expected one without faults for batch_map (its CasADi map carries no "
+                             f"fault state: delay line, noise, schedule), received one with "
+                             f"{len(formation.faults.faults)} fault(s); monte_carlo(..., executor=...) runs them")
     n_steps = check_time_grid(dt, horizon, sample_every)
     n_chunks = n_steps // sample_every
     x0s = np.atleast_2d(np.asarray(x0s, dtype=float))

@@ -227,3 +227,41 @@ def test_modes_are_the_eigenvalues_of_the_full_error_matrix(rng):
             np.testing.assert_allclose(ours, full, rtol=0, atol=1e-10 * np.abs(A).max())
             assert all(m.dt_max == stability.step_bound(m.eigenvalue) for m in lim.modes)
     assert lim.dt_max == min(m.dt_max for m in lim.modes)
+
+
+def test_switched_graph_sets_the_limit_while_it_holds():
+    # Euler, K = 50, P = 1. The scenario's graph (leader -> 1, weight 1): c = 1, modes
+    # -50 +- 1i (bound 2*50/2501 = 0.03998 s) and -1 +- 1i (bound 1 s). A switch at 0.5 s to a
+    # pinning weight 10 gives c = 10 and the auxiliary modes -1 +- 10i (bound 2/101 = 0.0198 s):
+    # dt = 0.025 s is stable before the switch and not after it. Closed forms, so 1e-12 relative.
+    from symform.faults import FaultSchedule, LinkLoss, Switch
+
+    topo = graph.from_edges([(0, 1)])
+    gains = Gains(k_theta=50, k_omega=50, p_theta=1, p_omega=1)
+    sw = (Switch(at=0.5, edges=((0, 1, 10.0),)),)
+    plain = stability.step_limit(topo, gains, "euler")
+    assert math.isclose(plain.dt_max, 2 * 50 / 2501, rel_tol=1e-12) and plain.limiting.interval is None
+    lim = stability.step_limit(topo, gains, "euler", faults=FaultSchedule(sw, topo))
+    assert math.isclose(lim.dt_max, 2 / 101, rel_tol=1e-12)
+    assert lim.limiting.interval == (0.5, math.inf) and lim.limiting.gains[-1] == 10.0
+    assert {m.interval for m in lim.modes} == {(0.0, 0.5), (0.5, math.inf)}
+    msg = lim.message(0.025)
+    assert "exceeds" in msg and "while the graph in force from t = 0.5 s holds" in msg and "c = 10" in msg, msg
+    # a switch after the horizon does not count
+    assert stability.step_limit(topo, gains, "euler", faults=FaultSchedule(sw, topo), horizon=0.5).dt_max == plain.dt_max
+    # a link loss that leaves the drone receiving from nobody: c = 0, no mode while it lasts
+    lost = FaultSchedule((LinkLoss(edge=(0, 1), start=0.2, end=0.3),), topo)
+    lim = stability.step_limit(topo, gains, "euler", faults=lost)
+    assert {m.interval for m in lim.modes} == {(0.0, 0.2), (0.3, math.inf)} and lim.dt_max == plain.dt_max
+
+    # the scenario check and simulate() see the switch
+    sc = _linear_scenario("euler", k=50.0)
+    with pytest.warns(StabilityWarning, match="from t = 0.5 s"):
+        faulty = sc.with_(gains=(gains,), faults=sw, sim=scn.SimSettings(method="euler", dt=0.025, horizon=1.0))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", StabilityWarning)
+        sc.with_(gains=(gains,), sim=scn.SimSettings(method="euler", dt=0.025, horizon=1.0))   # no switch: fine
+    formation = faulty.formation("SIDO")                   # COM has no auxiliary system, so no such mode
+    with pytest.warns(StabilityWarning, match="from t = 0.5 s"):
+        sim_mod.simulate(formation, formation.initial_state(faulty.theta0, faulty.omega0), dt=0.025, horizon=0.6,
+                         sample_every=1, method="euler", backend="vm")

@@ -71,3 +71,25 @@ def test_unknown_protocol_is_refused_before_anything_runs():
 
     with pytest.raises(ScenarioError, match="unknown protocol"):
         sweep.monte_carlo(SC, "NOPE", runs=2)
+
+
+def test_monte_carlo_runs_faults_and_batch_map_refuses_them():
+    """The Executor path carries a scenario's faults; batch_map, which cannot, says so."""
+    from symform.faults import LinkLoss
+
+    from symform.faults import UnreachableWarning
+
+    faulty = SC.with_(faults=(LinkLoss(edge=(1, 2), start=0.01),))      # drone 2 loses drone 1 at 10 ms
+    with ThreadPoolExecutor(2) as ex, pytest.warns(UnreachableWarning,
+                                                   match=r"follower\(s\) 2 unreachable from the leader from 0.01 s"):
+        mc = sweep.monte_carlo(faulty, "SIDO", runs=2, seed=3, executor=ex)
+    plain = sweep.monte_carlo(SC, "SIDO", runs=2, seed=3)
+    # drone 2 receives from drone 1 alone, so it then receives from nobody (and holds its attitude):
+    # its error differs from the fault-free run's; drone 1's (upstream) is the same bit for bit
+    assert not np.array_equal(mc.values("tracking_error_max", 2), plain.values("tracking_error_max", 2))
+    assert np.array_equal(mc.values("tracking_error_max", 1), plain.values("tracking_error_max", 1))
+    with pytest.warns(UnreachableWarning):
+        F = faulty.formation("SIDO")
+    with pytest.raises(ParameterError, match="without faults for batch_map.*received one with 1 fault"):
+        sweep.batch_map(F, F.initial_state(faulty.theta0, faulty.omega0)[None], dt=SC.sim.dt,
+                        horizon=SC.sim.horizon)
