@@ -263,8 +263,7 @@ def _markdown(sc: Scenario, main, fine, real, checks, figs, wall, audit=None, fa
         + ("the state z₁ (the differentiator's estimate of μ̇₀)." if df.output == "z1"
            else "v₀ = ż₀ (the first equation's right-hand side)."))
     add(f"- **Ω̇_id** [`law.omega_dot`]: it contains the neighbours' accelerations Ω̇_j. The tables use "
-        f"`exact` — {OMEGA_DOT_MODES['exact']}. This is what the paper's analysis assumes but **it is not "
-        f"locally available**: a drone cannot know its neighbours' disturbances. Beside it we run "
+        f"`exact` — {OMEGA_DOT_MODES['exact']}; **a drone cannot have it in flight**. Beside it we run "
         f"`estimated` — {OMEGA_DOT_MODES['estimated']}. In both modes U_i depends on its neighbours' "
         f"same-instant torques (an algebraic loop); symform solves it exactly "
         f"({_loop_words(main)}).")
