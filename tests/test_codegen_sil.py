@@ -166,3 +166,99 @@ def test_paper_run_20s(paper, tmp_path, protocol):
             assert _rel(getattr(a, name), getattr(b, name)) <= tol, (protocol, a.drone, name)
         if protocol == "SIDO":
             assert abs(a.saturation_violation_pct - b.saturation_violation_pct) <= _period_share(py) + 1e-12
+
+
+# ---------------------------------------------------------------------- faults in flight
+def test_lost_link_is_an_invalid_slot_and_an_isolated_drone_faults(paper):
+    """Link 1 -> 2 lost on [0.2, 0.4) s: drone 2's only slot is invalid on exactly those 200
+    samples, it faults with FAULT_NO_REFERENCE on exactly those (safe torque), and drone 1,
+    upstream of the link, flies bit for bit as without the fault."""
+    from symform.codegen.discrete import FAULT_NO_REFERENCE
+    from symform.faults import LinkLoss, UnreachableWarning
+
+    sc = paper.with_(faults=(LinkLoss(edge=(1, 2), start=0.2, end=0.4),))
+    with pytest.warns(UnreachableWarning, match=r"follower\(s\) 2 unreachable from the leader from 0.2 s to 0.4 s"):
+        run = sil.run(sc, "SIDO", horizon=0.6, backend="python", record=2, sample_every=1)
+    plain = sil.run(paper, "SIDO", horizon=0.6, backend="python", sample_every=1)
+    lost = np.zeros(600, bool)
+    lost[200:400] = True
+    assert np.array_equal([not inp.slots[0].valid for inp in run.recording], lost)
+    assert all(inp.slots[0].weight == (0.0 if lost[k] else 1.0) for k, inp in enumerate(run.recording))
+    assert np.array_equal(run.faults[:, 1], np.where(lost, FAULT_NO_REFERENCE, 0))
+    assert not run.faults[:, [0, 2, 3]].any()
+    assert np.all(run.torque[lost, 1] == run.specs[1].safe_torque)
+    assert np.array_equal(run.result["theta[1].roll"], plain.result["theta[1].roll"])
+    assert not np.array_equal(run.result["theta[2].roll"], plain.result["theta[2].roll"])
+    assert run.result.meta["faults"]["unreachable"][0]["drones"] == [2]
+
+
+def test_switch_and_delay_reach_the_slots(paper):
+    """A switch at 0.1 s re-weights the slots and the pinning; a 3 ms delay makes every
+    received message 1 + 3 periods old (its tick, the producer's sample count, says so)."""
+    from symform.faults import Delay, Switch
+
+    edges = ((0, 1), (1, 2), (0, 3, 2.0), (2, 4), (3, 4, 0.5))        # drone 3 pinned, 1 -> 3 and 2 -> 3 dropped
+    sc = paper.with_(faults=(Switch(at=0.1, edges=edges), Delay(seconds=0.003)))
+    run = sil.run(sc, "SIDO", horizon=0.2, backend="python", record=3, sample_every=1)
+    for k, inp in enumerate(run.recording):
+        before = k < 100
+        assert inp.leader_weight == (0.0 if before else 2.0)
+        assert [(s.weight, s.valid) for s in inp.slots] == ([(1.0, True)] * 2 if before else [(0.0, False)] * 2)
+        if k >= 5:
+            assert [s.message.tick for s in inp.slots] == [k - 4] * 2, k
+    with pytest.raises(ParameterError, match=r"delay: expected a whole number of controller periods \(0.001 s\), "
+                                             r"received 0.0025 s"):
+        sil.run(paper.with_(faults=(Delay(seconds=0.0025),)), horizon=0.01)
+    with pytest.raises(ParameterError, match=r"fault time: expected a whole number of controller periods"):
+        sil.run(paper.with_(faults=(Switch(at=0.0105, edges=edges),)), horizon=0.02)
+
+
+def test_noise_is_the_continuous_runs_noise_at_the_same_plant_step(paper):
+    """The controller reads Theta + n_theta(k * substeps): the counter-based noise of the
+    continuous run, so both see the same draws. theta + n - theta recovers n to one ulp of
+    theta (|theta| < 1 rad: 2.2e-16)."""
+    from symform.faults import Noise, noise_samples
+
+    noise = Noise(attitude_std=1e-4, rate_std=1e-3, seed=11)
+    run = sil.run(paper.with_(faults=(noise,)), "SIDO", horizon=0.02, backend="python", record=4, sample_every=1)
+    n_th, n_om = noise_samples(noise, np.arange(21) * 10, 4)
+    theta = run.result.state("theta")[:, 3]                             # drone 4, every sample
+    omega = run.result.state("omega")[:, 3]
+    got_th = np.array([inp.theta for inp in run.recording]) - theta[:20]
+    got_om = np.array([inp.omega for inp in run.recording]) - omega[:20]
+    np.testing.assert_allclose(got_th, n_th[:20, 3], rtol=0, atol=2.3e-16)
+    np.testing.assert_allclose(got_om, n_om[:20, 3], rtol=0, atol=2.3e-16 * max(1.0, np.abs(omega).max()))
+    assert np.abs(n_th).max() > 1e-5                                    # the noise is there to be seen
+
+
+def test_dead_actuator_reaches_the_plant_like_the_continuous_run(paper):
+    """Drone 1's roll actuator dead from 0.5 s: over [0.5, 1] s its roll error more than
+    doubles, sampled and continuous alike, and they agree within TOL_CONT_SHORT (the
+    sampling's gap, as without the fault; measured 7 %)."""
+    from symform.faults import ActuatorFault
+
+    sc = paper.with_(faults=(ActuatorFault(drone=1, axis="roll", effectiveness=0.0, start=0.5),))
+    run = sil.run(sc, "SIDO", horizon=1.0, backend="python", window_start=0.5)
+    plain = sil.run(paper, "SIDO", horizon=1.0, backend="python", window_start=0.5)
+    F = sc.formation("SIDO", omega_dot="estimated")
+    res = simulate.simulate(F, F.initial_state(sc.theta0, sc.omega0), dt=1e-4, horizon=1.0, sample_every=10)
+    cont = metrics.compute(res, 0.5, sc.sim.dtilde_threshold)
+    a, b, c = (m.drones[0].tracking_error_max[0] for m in (run.metrics, cont, plain.metrics))
+    assert a > 2 * c and b > 2 * c
+    assert _rel(a, b) <= TOL_CONT_SHORT
+    assert np.all(run.torque[500:, 0, 0] != 0)                          # the controller still commands roll
+
+
+@needs_cc
+def test_compiled_loop_equals_python_loop_under_faults(paper, tmp_path):
+    """Link loss, switch, delay and noise together: C double and Python, same torques."""
+    from symform.faults import Delay, LinkLoss, Noise, Switch
+
+    sc = paper.with_(faults=(LinkLoss(edge=(2, 4), start=0.05, end=0.1), Delay(seconds=0.002),
+                             Switch(at=0.15, edges=((0, 1), (1, 2), (1, 3), (2, 4), (3, 4))),
+                             Noise(attitude_std=1e-5, seed=2)))
+    py = sil.run(sc, "SIDO", horizon=0.2, backend="python")
+    c = sil.run(sc, "SIDO", horizon=0.2, backend="c", build_dir=tmp_path)
+    assert np.all(np.abs(c.torque - py.torque) <= 1e-12 * np.max(np.abs(py.torque)))
+    assert np.array_equal(c.faults, py.faults)
+    assert all(_same_metrics(a, b) for a, b in zip(c.metrics.drones, py.metrics.drones))

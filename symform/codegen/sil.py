@@ -9,6 +9,17 @@ period (default 10: 1e-4 s at 1 kHz). Messages travel as the C API defines them:
 uses at sample k the messages its in-neighbours produced at sample k - 1 (at k = 0 their
 idle messages).
 
+Faults in flight (a scenario's ``[[faults]]``, :mod:`symform.faults`) reach the sampled loop
+as they would reach a flight controller: the graph in force at each sample sets every slot's
+weight and valid flag and the pinning weight (a lost link is an invalid slot); a delay adds
+whole periods to the neighbours' messages (it must be a multiple of the period); the
+attitude and rates the controller reads carry the seeded measurement noise of the
+continuous run at the same plant step; an actuator fault scales the torque the plant
+receives (:attr:`SILRun.torque` stays the controller's output). A drone left with no valid
+slot and no pinning faults (``FAULT_NO_REFERENCE``: safe torque, state held) instead of the
+continuous model's attitude hold; the consistency error is measured on the intended graph,
+as in the continuous runs.
+
 The result is a :class:`~symform.simulate.SimulationResult` in the continuous formation's
 layouts, and its metrics are computed by :func:`symform.metrics.compute` with the same
 per-step accumulator as the continuous simulation (every plant step), so the two are
@@ -19,6 +30,7 @@ from __future__ import annotations
 
 import tempfile
 import time as _time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +38,7 @@ import casadi as ca
 import numpy as np
 
 from .. import __version__, metrics as metrics_mod, model
+from ..closedloop import _edge_consistency
 from ..errors import ParameterError
 from ..simulate import SimulationResult
 from .discrete import ControllerInput, DiscreteController, Slot, spec_from_scenario
@@ -68,11 +81,14 @@ class SILRun:
     backend: str
 
 
-def _plant_period(formation, scenario, substeps: int, period: float) -> ca.Function:
-    """``(x[6N], u[3N], u_cmd[3N], d_hat[3N], agg, t) -> (x_next, agg_next)`` over one period.
+def _plant_period(formation, scenario, substeps: int, period: float, edges=None) -> ca.Function:
+    """``(x[6N], u[3N], u_cmd[3N], d_hat[3N], agg, t[, w]) -> (x_next, agg_next)`` over one period.
 
     RK4 with ``substeps`` steps of the model's dynamics under held torques, and the metrics
     accumulator folded over every step (at each step's start, as the continuous simulation).
+    With ``edges = (r, c)`` (0-based receiving and sending drones) the consistency error is
+    measured with the run-time weights ``w`` of those edges (the intended graph of a fault
+    schedule) instead of the formation's fixed graph.
     """
     n = formation.n
     lay, slay = formation.layout, formation.signal_layout
@@ -118,10 +134,18 @@ def _plant_period(formation, scenario, substeps: int, period: float) -> ca.Funct
             z[idx["omega"][i].tolist()] = om[i]
         return z
 
+    W = ca.SX.sym("w", 0 if edges is None else len(edges[0]))
+    if edges is not None:
+        th_m, w_m = ca.MX.sym("theta", 3, n), ca.MX.sym("w", W.numel())
+        cons_fn = ca.Function("sil_consistency", [th_m, w_m],
+                              [_edge_consistency(th_m, edges[0], edges[1], n, w_m)]).expand()
+
     x, agg = X, A
     for j in range(substeps):
         t = t0 + j * h
         track, cons, d = sig_fn(full_state(x), t)
+        if edges is not None:
+            cons = ca.reshape(cons_fn(ca.horzcat(*split(x)[0]), W), -1, 1)
         s = ca.SX.zeros(slay.size)
         s[keep["track_err"].tolist()] = track
         s[keep["consistency"].tolist()] = cons
@@ -134,8 +158,11 @@ def _plant_period(formation, scenario, substeps: int, period: float) -> ca.Funct
         k3 = f(x + (h / 2) * k2, t + h / 2)
         k4 = f(x + h * k3, t + h)
         x = x + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function("plant_period", [X, U, UC, DH, A, t0], [x, agg],
-                       ["x", "u", "u_cmd", "d_hat", "agg", "t"], ["x_next", "agg_next"])
+    if edges is None:
+        return ca.Function("plant_period", [X, U, UC, DH, A, t0], [x, agg],
+                           ["x", "u", "u_cmd", "d_hat", "agg", "t"], ["x_next", "agg_next"])
+    return ca.Function("plant_period", [X, U, UC, DH, A, t0, W], [x, agg],
+                       ["x", "u", "u_cmd", "d_hat", "agg", "t", "w"], ["x_next", "agg_next"])
 
 
 def _controllers(specs, backend: str, build_dir):
@@ -209,20 +236,29 @@ def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backe
     if periods % sample_every:
         raise ParameterError(f"sample_every: expected a divisor of the number of periods ({periods}), "
                              f"received {sample_every}")
-    topo = scenario.topology
-    nbrs = [topo.in_neighbours(i) for i in range(n)]
+    sched = _FaultsAtSamples(scenario, period, periods, substeps)
+    nbrs = [tuple(int(j) for j in np.nonzero(sched.union[i])[0]) for i in range(n)]
     for i in range(n):
         if len(nbrs[i]) > specs[i].max_in_degree:
-            raise ParameterError(f"max_in_degree: drone {i + 1} has {len(nbrs[i])} in-neighbours, expected "
+            where = " (over every graph its faults put in force)" if sched.schedule is not None else ""
+            raise ParameterError(f"max_in_degree: drone {i + 1} has {len(nbrs[i])} in-neighbours{where}, expected "
                                  f"at most {specs[i].max_in_degree} slots")
 
-    if getattr(scenario, "faults", ()):
-        raise ParameterError(f"software-in-the-loop models the fault-free formation; expected a scenario "
-                             f"without [[faults]], received {len(scenario.faults)} fault(s)")
-    formation = scenario.formation(protocol, omega_dot=specs[0].law.omega_dot)
-    plant = _plant_period(formation, scenario, substeps, period)
+    formation = scenario.formation(protocol, with_faults=False, omega_dot=specs[0].law.omega_dot)
+    plant = _plant_period(formation, scenario, substeps, period, sched.edges)
     leader = scenario.leader.function()
     lay, slay = formation.layout, formation.signal_layout
+    if sched.schedule is not None:
+        sched.schedule.warn_unreachable(horizon)
+
+    def inputs_at(k, t, X, msgs):
+        """Every drone's ControllerInput at sample k (the graph, noise of that sample)."""
+        th0, dth0, ddth0 = (np.array(v).ravel() for v in leader(t))
+        theta, omega = sched.measured(k, X.reshape(n, 6)[:, :3], X.reshape(n, 6)[:, 3:])
+        A_k, b_k = sched.graph(k)
+        return [ControllerInput(theta[i], omega[i], period,
+                                tuple(Slot(msgs[j], float(A_k[i, j]), bool(A_k[i, j] > 0)) for j in nbrs[i]),
+                                th0, dth0, ddth0, float(b_k[i])) for i in range(n)], th0, dth0
 
     tmp = None
     if backend == "c" and build_dir is None:
@@ -235,7 +271,10 @@ def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backe
         omega = np.array(scenario.omega0, dtype=float)
         X = np.concatenate([np.concatenate([theta[i], omega[i]]) for i in range(n)])
         states = [c.initial_state() for c in ctrls]
-        msgs = [ctrls[i].idle_message(theta[i], omega[i], 0) for i in range(n)]
+        # messages in flight: history[0] is what the receivers use at this sample (produced
+        # 1 + delay periods ago; the idle messages until then)
+        history = deque([[ctrls[i].idle_message(theta[i], omega[i], 0) for i in range(n)]],
+                        maxlen=1 + sched.delay_periods)
         A = metrics_mod.initial_aggregate(n)
         torque = np.zeros((periods, n, 3))
         torque_cmd = np.zeros((periods, n, 3))
@@ -245,14 +284,7 @@ def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backe
         dh_slice = [refs[i].state.slice("d_hat") if "d_hat" in refs[i].state else None for i in range(n)]
         for k in range(periods):
             t = k * period
-            th0, dth0, ddth0 = (np.array(v).ravel() for v in leader(t))
-            theta = X.reshape(n, 6)[:, :3]
-            omega = X.reshape(n, 6)[:, 3:]
-            inputs = []
-            for i in range(n):
-                slots = tuple(Slot(msgs[j], float(topo.adjacency[i, j]), True) for j in nbrs[i])
-                inputs.append(ControllerInput(theta[i], omega[i], period, slots, th0, dth0, ddth0,
-                                              float(topo.pinning[i])))
+            inputs, th0, dth0 = inputs_at(k, t, X, history[0])
             if record is not None:
                 recording.append(inputs[record - 1])
             outs = [ctrls[i].step(states[i], inputs[i]) for i in range(n)]
@@ -260,34 +292,32 @@ def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backe
                               for i in range(n)])
             if k % sample_every == 0:
                 xs.append(_pack_state(lay, X, states, refs))
-                sigs.append(_pack_signals(slay, formation, refs, states, inputs, outs, d_hat, X, t, th0, dth0))
+                sigs.append(_pack_signals(slay, formation, refs, states, inputs, outs, d_hat, X, t, th0, dth0,
+                                          sched.consistency(k, X)))
                 A = metrics_mod.initial_aggregate(n)
             for i in range(n):
                 torque[k, i] = outs[i].torque
                 torque_cmd[k, i] = outs[i].torque_cmd
                 faults[k, i] = outs[i].fault
             states = [o.state for o in outs]
-            msgs = [o.message for o in outs]
-            Xn, A = plant(X, torque[k].ravel(), torque_cmd[k].ravel(), d_hat.ravel(), A, t)
+            history.append([o.message for o in outs])
+            Xn, A = plant(X, (torque[k] * sched.effectiveness(k)).ravel(), torque_cmd[k].ravel(), d_hat.ravel(),
+                          A, t, *sched.plant_weights(k))
             X = np.array(Xn).ravel()
             A = np.array(A).ravel()
             if (k + 1) % sample_every == 0:
                 aggs.append(A.copy())
             if not np.all(np.isfinite(X)):
                 break
-        t_end = len(aggs) * sample_every * period
+        k_end = len(aggs) * sample_every
+        t_end = k_end * period
         # the final sample: state and signals at t_end (controller outputs of that sample)
-        th0, dth0, ddth0 = (np.array(v).ravel() for v in leader(t_end))
-        theta = X.reshape(n, 6)[:, :3]
-        omega = X.reshape(n, 6)[:, 3:]
-        inputs = [ControllerInput(theta[i], omega[i], period,
-                                  tuple(Slot(msgs[j], float(topo.adjacency[i, j]), True) for j in nbrs[i]),
-                                  th0, dth0, ddth0, float(topo.pinning[i])) for i in range(n)]
+        inputs, th0, dth0 = inputs_at(k_end, t_end, X, history[0])
         outs = [ctrls[i].step(states[i], inputs[i]) for i in range(n)]
         d_hat = np.array([states[i].x[dh_slice[i]] if dh_slice[i] is not None else np.zeros(3) for i in range(n)])
         xs = xs[:len(aggs)] + [_pack_state(lay, X, states, refs)]
         sigs = sigs[:len(aggs)] + [_pack_signals(slay, formation, refs, states, inputs, outs, d_hat, X, t_end,
-                                                 th0, dth0)]
+                                                 th0, dth0, sched.consistency(k_end, X))]
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -301,6 +331,10 @@ def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backe
             "signals_not_from_backend": "e_theta, e_omega, omega_id, omega_id_dot, mu0, lambda0 are the "
                                         "Python reference's at the sample, from the backend's state",
             "u_lower": formation.bounds()[0].tolist(), "u_upper": formation.bounds()[1].tolist()}
+    if sched.schedule is not None:
+        from ..faults import schedule_summary
+
+        meta["faults"] = schedule_summary(sched.schedule, t_end)
     result = SimulationResult(time=np.arange(m_chunks + 1) * sample_every * period, x=np.array(xs),
                               signals=np.array(sigs), aggregates=np.array(aggs).reshape(m_chunks, -1),
                               steps_per_chunk=np.full(m_chunks, sample_every * substeps),
@@ -321,7 +355,8 @@ def _pack_state(lay, X, states, refs) -> np.ndarray:
     return lay.pack(vals)
 
 
-def _pack_signals(slay, formation, refs, states, inputs, outs, d_hat, X, t, th0, dth0) -> np.ndarray:
+def _pack_signals(slay, formation, refs, states, inputs, outs, d_hat, X, t, th0, dth0,
+                  consistency=None) -> np.ndarray:
     n = len(states)
     vals = {"u_cmd": np.array([o.torque_cmd for o in outs]), "u_sat": np.array([o.torque for o in outs]),
             "d_hat": d_hat, "theta0": th0, "dtheta0": dth0, "loop_residual": np.zeros(1)}
@@ -338,4 +373,78 @@ def _pack_signals(slay, formation, refs, states, inputs, outs, d_hat, X, t, th0,
     sig = np.array(formation.rhs(x_full, t)[1]).ravel()
     for name in ("d", "track_err", "consistency"):
         vals[name] = formation.signal_layout.get(sig, name)
+    if consistency is not None:                       # on the intended graph of a fault schedule
+        vals["consistency"] = consistency
     return slay.pack(vals)
+
+
+class _FaultsAtSamples:
+    """What a scenario's faults make of each controller sample ``k`` (all identity without faults).
+
+    Validates that every fault time and the delay are whole numbers of periods; gives the graph
+    in force (``graph``), the measured attitude and rates (``measured``: the continuous run's
+    noise at plant step ``k * substeps``), the actuator effectiveness, and the intended graph's
+    weights for the consistency error (``plant_weights``, ``consistency``).
+    """
+
+    def __init__(self, scenario, period: float, periods: int, substeps: int):
+        self.topology = topo = scenario.topology
+        self.schedule = None
+        self.edges = None
+        self.delay_periods = 0
+        self.union = topo.adjacency > 0
+        if not scenario.faults:
+            return
+        from ..faults import FaultSchedule, _nz, noise_samples
+
+        sch = self.schedule = FaultSchedule(scenario.faults, topo)
+        self.union = sch.union
+
+        def whole(seconds: float, what: str) -> int:
+            q = round(seconds / period)
+            if abs(q * period - seconds) > 1e-9 * max(1.0, seconds):
+                raise ParameterError(f"{what}: expected a whole number of controller periods ({period:g} s), "
+                                     f"received {seconds:g} s")
+            return int(q)
+
+        starts = [0] + [whole(m.start, "fault time") for m in sch.modes[1:] if m.start < periods * period]
+        self._starts = np.array(starts)
+        if sch.delay is not None:
+            self.delay_periods = whole(sch.delay.seconds, "delay")
+        self.edges = _nz(sch.union_intended)
+        self._noise = None
+        if sch.noise is not None:
+            self._noise = noise_samples(sch.noise, np.arange(periods + 1) * substeps, topo.n)
+
+    def _mode(self, k: int):
+        return self.schedule.modes[int(np.searchsorted(self._starts, k, side="right")) - 1]
+
+    def graph(self, k: int):
+        if self.schedule is None:
+            return self.topology.adjacency, self.topology.pinning
+        m = self._mode(k)
+        return m.adjacency, m.pinning
+
+    def measured(self, k: int, theta, omega):
+        if self.schedule is None or self._noise is None:
+            return theta, omega
+        return theta + self._noise[0][k], omega + self._noise[1][k]
+
+    def effectiveness(self, k: int):
+        return 1.0 if self.schedule is None else self._mode(k).effectiveness
+
+    def _intended(self, k: int) -> np.ndarray:
+        r, c = self.edges
+        return self._mode(k).intended[r, c]
+
+    def plant_weights(self, k: int) -> tuple:
+        return () if self.schedule is None else (self._intended(k),)
+
+    def consistency(self, k: int, X) -> np.ndarray | None:
+        """``sqrt(sum_j abar_ij |Theta_i - Theta_j|^2)`` on the intended graph, shape (N, 1); None without faults."""
+        if self.schedule is None:
+            return None
+        r, c = self.edges
+        th = X.reshape(-1, 6)[:, :3]
+        sq = np.sum((th[r] - th[c]) ** 2, axis=1) * self._intended(k)
+        return np.sqrt(np.bincount(r, sq, minlength=th.shape[0]))[:, None]
