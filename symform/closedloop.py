@@ -429,12 +429,7 @@ class Formation:
         else:
             d_tx = zeros3
         base = _coriolis_matrix(omega, pr("inertia")) + d_tx
-        u = q
-        for _ in range(self.sweeps):
-            s_domega = ca.mtimes(base + G * ca.fmin(ca.fmax(u, lo), hi), AT)
-            u = q + g * s_domega
-        s_domega = ca.mtimes(base + G * ca.fmin(ca.fmax(u, lo), hi), AT)
-        residual = ca.mmax(ca.fabs(q + g * s_domega - u))
+        s_domega, residual = _jacobi(q, g, base, G, lo, hi, AT, self.sweeps)
         outs = list(mapped(ca.densify(s_domega)))
         return outs + [residual]
 
@@ -619,12 +614,7 @@ class Formation:
             d_hat = X[st.slice("d_hat"), :] if self.config.observer else ca.MX.zeros(3, n)
             base = _coriolis_matrix(Xm[st.slice("omega"), :], J) + d_hat
             G = ca.DM(1.0 / J)
-        u = q
-        for _ in range(self.sweeps):
-            s_domega = ca.mtimes(base + G * ca.fmin(ca.fmax(u, lo), hi), WT)
-            u = q + g * s_domega
-        s_domega = ca.mtimes(base + G * ca.fmin(ca.fmax(u, lo), hi), WT)
-        residual = ca.mmax(ca.fabs(q + g * s_domega - u))
+        s_domega, residual = _jacobi(q, g, base, G, lo, hi, WT, self.sweeps)
         return ca.densify(s_domega), residual
 
     def fault_consistency(self, theta, w_int):
@@ -795,6 +785,18 @@ def _columns(idx: np.ndarray, n: int):
     if np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
         return slice(int(idx[0]), int(idx[0]) + len(idx))
     return idx.tolist()
+
+
+def _jacobi(q, g, base, G, lo, hi, WT, sweeps: int):
+    """Contraction sweeps on the same-instant loop ``U = q + g * (sum_j a_ij Omega_j')``, with
+    ``Omega_j' = base_j + G_j sat(U_j)`` summed by ``WT`` (the transposed weights). Returns the
+    neighbour sum after ``sweeps`` sweeps and the loop's residual ``max |q + g s - U|``."""
+    u = q
+    for _ in range(sweeps):
+        s_domega = ca.mtimes(base + G * ca.fmin(ca.fmax(u, lo), hi), WT)
+        u = q + g * s_domega
+    s_domega = ca.mtimes(base + G * ca.fmin(ca.fmax(u, lo), hi), WT)
+    return s_domega, ca.mmax(ca.fabs(q + g * s_domega - u))
 
 
 def _edge_consistency(theta, r, c, n: int, w):
