@@ -642,13 +642,13 @@ class FaultSchedule:
                             "drones": [i + 1 for i in m.unreachable], "isolated": [i + 1 for i in m.isolated]})
         return out
 
-    def warn_unreachable(self, horizon: float | None = None) -> None:
+    def warn_unreachable(self, horizon: float | None = None, isolated: str = "attitude hold") -> None:
         """Issue one :class:`UnreachableWarning` naming the drones and times (if any), at the caller's line."""
         from .stability import _outside_symform
 
         rows = self.unreachable(horizon)
         if rows:
-            warnings.warn(describe_unreachable(rows) + "; the run continues for every drone",
+            warnings.warn(describe_unreachable(rows, isolated) + "; the run continues for every drone",
                           UnreachableWarning, stacklevel=_outside_symform())
 
     def mode_steps(self, dt: float) -> list[int]:
@@ -659,14 +659,15 @@ class FaultSchedule:
         return [f.describe() for f in self.faults]
 
 
-def describe_unreachable(rows: list[dict]) -> str:
-    """One sentence for :meth:`FaultSchedule.unreachable` rows."""
+def describe_unreachable(rows: list[dict], isolated: str = "attitude hold") -> str:
+    """One sentence for :meth:`FaultSchedule.unreachable` rows; ``isolated``: what a drone that
+    receives from nobody does (the continuous model holds its attitude)."""
     parts = []
     for r in rows:
         span = f"{r['start']:g} s to " + ("the end" if r["end"] is None else f"{r['end']:g} s")
         s = f"follower(s) {', '.join(map(str, r['drones']))} unreachable from the leader from {span}"
         if r["isolated"]:
-            s += f" ({', '.join(map(str, r['isolated']))} receiving from nobody: attitude hold)"
+            s += f" ({', '.join(map(str, r['isolated']))} receiving from nobody: {isolated})"
         parts.append(s)
     return "; ".join(parts)
 

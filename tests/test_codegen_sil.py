@@ -177,7 +177,8 @@ def test_lost_link_is_an_invalid_slot_and_an_isolated_drone_faults(paper):
     from symform.faults import LinkLoss, UnreachableWarning
 
     sc = paper.with_(faults=(LinkLoss(edge=(1, 2), start=0.2, end=0.4),))
-    with pytest.warns(UnreachableWarning, match=r"follower\(s\) 2 unreachable from the leader from 0.2 s to 0.4 s"):
+    with pytest.warns(UnreachableWarning, match=r"follower\(s\) 2 unreachable from the leader from 0.2 s to 0.4 s "
+                                                r"\(2 receiving from nobody: FAULT_NO_REFERENCE, safe torque\)"):
         run = sil.run(sc, "SIDO", horizon=0.6, backend="python", record=2, sample_every=1)
     plain = sil.run(paper, "SIDO", horizon=0.6, backend="python", sample_every=1)
     lost = np.zeros(600, bool)

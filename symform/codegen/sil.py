@@ -249,7 +249,7 @@ def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backe
     leader = scenario.leader.function()
     lay, slay = formation.layout, formation.signal_layout
     if sched.schedule is not None:
-        sched.schedule.warn_unreachable(horizon)
+        sched.schedule.warn_unreachable(horizon, isolated="FAULT_NO_REFERENCE, safe torque")
 
     def inputs_at(k, t, X, msgs):
         """Every drone's ControllerInput at sample k (the graph, noise of that sample)."""
