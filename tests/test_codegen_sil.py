@@ -169,28 +169,62 @@ def test_paper_run_20s(paper, tmp_path, protocol):
 
 
 # ---------------------------------------------------------------------- faults in flight
-def test_lost_link_is_an_invalid_slot_and_an_isolated_drone_faults(paper):
+def test_lost_link_is_an_invalid_slot_and_an_isolated_drone_holds_or_faults(paper):
     """Link 1 -> 2 lost on [0.2, 0.4) s: drone 2's only slot is invalid on exactly those 200
-    samples, it faults with FAULT_NO_REFERENCE on exactly those (safe torque), and drone 1,
-    upstream of the link, flies bit for bit as without the fault."""
+    samples. With ``isolated="hold"`` (default) it is pinned to the attitude it measured at
+    0.2 s, as the continuous model does, and never faults; with ``"fault"`` it faults with
+    FAULT_NO_REFERENCE on exactly those samples (safe torque). Drone 1, upstream of the link,
+    flies bit for bit as without the fault either way."""
     from symform.codegen.discrete import FAULT_NO_REFERENCE
     from symform.faults import LinkLoss, UnreachableWarning
 
     sc = paper.with_(faults=(LinkLoss(edge=(1, 2), start=0.2, end=0.4),))
     with pytest.warns(UnreachableWarning, match=r"follower\(s\) 2 unreachable from the leader from 0.2 s to 0.4 s "
-                                                r"\(2 receiving from nobody: FAULT_NO_REFERENCE, safe torque\)"):
-        run = sil.run(sc, "SIDO", horizon=0.6, backend="python", record=2, sample_every=1)
+                                                r"\(2 receiving from nobody: attitude hold\)"):
+        held = sil.run(sc, "SIDO", horizon=0.6, backend="python", record=2, sample_every=1)
+    with pytest.warns(UnreachableWarning, match=r"\(2 receiving from nobody: FAULT_NO_REFERENCE, safe torque\)"):
+        faulted = sil.run(sc, "SIDO", horizon=0.6, backend="python", record=2, sample_every=1, isolated="fault")
     plain = sil.run(paper, "SIDO", horizon=0.6, backend="python", sample_every=1)
     lost = np.zeros(600, bool)
     lost[200:400] = True
-    assert np.array_equal([not inp.slots[0].valid for inp in run.recording], lost)
-    assert all(inp.slots[0].weight == (0.0 if lost[k] else 1.0) for k, inp in enumerate(run.recording))
-    assert np.array_equal(run.faults[:, 1], np.where(lost, FAULT_NO_REFERENCE, 0))
-    assert not run.faults[:, [0, 2, 3]].any()
-    assert np.all(run.torque[lost, 1] == run.specs[1].safe_torque)
-    assert np.array_equal(run.result["theta[1].roll"], plain.result["theta[1].roll"])
-    assert not np.array_equal(run.result["theta[2].roll"], plain.result["theta[2].roll"])
-    assert run.result.meta["faults"]["unreachable"][0]["drones"] == [2]
+    for run in (held, faulted):
+        assert np.array_equal([not inp.slots[0].valid for inp in run.recording], lost)
+        assert all(inp.slots[0].weight == (0.0 if lost[k] else 1.0) for k, inp in enumerate(run.recording))
+        assert not run.faults[:, [0, 2, 3]].any()
+        assert np.array_equal(run.result["theta[1].roll"], plain.result["theta[1].roll"])
+        assert not np.array_equal(run.result["theta[2].roll"], plain.result["theta[2].roll"])
+        assert run.result.meta["faults"]["unreachable"][0]["drones"] == [2]
+    # hold: pinned (weight 1) to the attitude measured at sample 200, zero derivatives; no fault
+    assert not held.faults.any() and np.array_equal(held.holding[:, 1], lost) and not held.holding[:, [0, 2, 3]].any()
+    at_loss = held.recording[200].theta
+    for k in range(600):
+        inp = held.recording[k]
+        if lost[k]:
+            assert inp.leader_weight == 1.0 and np.array_equal(inp.theta0, at_loss)
+            assert not inp.dtheta0.any() and not inp.ddtheta0.any()
+        else:
+            assert inp.leader_weight == 0.0
+    # fault: the safe torque on exactly the lost samples
+    assert np.array_equal(faulted.faults[:, 1], np.where(lost, FAULT_NO_REFERENCE, 0)) and not faulted.holding.any()
+    assert np.all(faulted.torque[lost, 1] == faulted.specs[1].safe_torque)
+    with pytest.raises(ParameterError, match="isolated: expected one of 'hold', 'fault', received 'drift'"):
+        sil.run(sc, horizon=0.01, isolated="drift")
+
+
+def test_attitude_hold_is_the_continuous_models(paper):
+    """The same link loss, window [0.2, 0.6] s: drone 2's tracking error, held sampled and
+    held continuous (``estimated`` mode), within TOL_CONT_SHORT (the sampling's gap, as
+    without faults; measured 15 %)."""
+    from symform.faults import LinkLoss
+
+    sc = paper.with_(faults=(LinkLoss(edge=(1, 2), start=0.2, end=0.4),))
+    with pytest.warns(UserWarning):
+        run = sil.run(sc, "SIDO", horizon=0.6, backend="python", window_start=0.2)
+        F = sc.formation("SIDO", omega_dot="estimated")
+    res = simulate.simulate(F, F.initial_state(sc.theta0, sc.omega0), dt=1e-4, horizon=0.6, sample_every=10)
+    cont = metrics.compute(res, 0.2, sc.sim.dtilde_threshold)
+    for a, b in zip(run.metrics.drones, cont.drones):
+        assert _rel(a.tracking_error_max, b.tracking_error_max) <= TOL_CONT_SHORT, a.drone
 
 
 def test_switch_and_delay_reach_the_slots(paper):

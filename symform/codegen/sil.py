@@ -15,10 +15,13 @@ weight and valid flag and the pinning weight (a lost link is an invalid slot); a
 whole periods to the neighbours' messages (it must be a multiple of the period); the
 attitude and rates the controller reads carry the seeded measurement noise of the
 continuous run at the same plant step; an actuator fault scales the torque the plant
-receives (:attr:`SILRun.torque` stays the controller's output). A drone left with no valid
-slot and no pinning faults (``FAULT_NO_REFERENCE``: safe torque, state held) instead of the
-continuous model's attitude hold; the consistency error is measured on the intended graph,
-as in the continuous runs.
+receives (:attr:`SILRun.torque` stays the controller's output). A drone that receives from
+nobody and is not pinned is given, as the generated README tells an application to do, a
+leader frozen at the attitude it measured at the first such sample (``leader_weight = 1``,
+zero derivatives): it holds its attitude, as in the continuous model
+(``isolated="hold"``, :attr:`SILRun.holding`). ``isolated="fault"`` passes the inputs
+unchanged, and the step then faults with ``FAULT_NO_REFERENCE`` (safe torque, state held).
+The consistency error is measured on the intended graph, as in the continuous runs.
 
 The result is a :class:`~symform.simulate.SimulationResult` in the continuous formation's
 layouts, and its metrics are computed by :func:`symform.metrics.compute` with the same
@@ -43,10 +46,12 @@ from ..errors import ParameterError
 from ..simulate import SimulationResult
 from .discrete import ControllerInput, DiscreteController, Slot, spec_from_scenario
 
-__all__ = ["SILRun", "run", "BACKENDS"]
+__all__ = ["SILRun", "run", "BACKENDS", "ISOLATED"]
 
 BACKENDS = {"python": "the CasADi reference step (DiscreteController)",
             "c": "the generated C, compiled and loaded through ctypes (CController)"}
+ISOLATED = {"hold": "pin to the attitude measured at the first sample without a reference (zero derivatives)",
+            "fault": "pass the inputs unchanged: the step faults with FAULT_NO_REFERENCE (safe torque)"}
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,6 +69,8 @@ class SILRun:
         Commanded torque of every period, N m.
     faults : ndarray, shape (periods, N)
         Fault bits of every step (0 = healthy).
+    holding : ndarray of bool, shape (periods, N)
+        Where a drone that received from nobody held its attitude (``isolated="hold"``).
     recording : tuple of ControllerInput
         The inputs of drone ``record`` at every period (empty without ``record``).
     specs : tuple of ControllerSpec
@@ -76,6 +83,7 @@ class SILRun:
     torque: np.ndarray
     torque_cmd: np.ndarray
     faults: np.ndarray
+    holding: np.ndarray
     recording: tuple
     specs: tuple
     backend: str
@@ -188,7 +196,7 @@ def _controllers(specs, backend: str, build_dir):
 def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backend: str = "python",
         substeps: int = 10, sample_every: int = 10, record: int | None = None,
         spec_changes: dict | None = None, build_dir: str | Path | None = None,
-        window_start: float | None = None) -> SILRun:
+        window_start: float | None = None, isolated: str = "hold") -> SILRun:
     """Simulate ``scenario``'s formation with sampled controllers (see module docstring).
 
     Parameters
@@ -214,7 +222,12 @@ def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backe
         Where the C backend generates and compiles (default: a temporary folder).
     window_start : float, optional
         Steady-state window of the metrics (default: the scenario's, else half the horizon).
+    isolated : str
+        What the application does for a drone that receives from nobody (a fault schedule's
+        isolated drones): one of :data:`ISOLATED`.
     """
+    if isolated not in ISOLATED:
+        raise ParameterError(f"isolated: expected one of {', '.join(map(repr, ISOLATED))}, received {isolated!r}")
     if backend not in BACKENDS:
         raise ParameterError(f"backend: expected one of {', '.join(map(repr, BACKENDS))}, received {backend!r}")
     for name, v in (("substeps", substeps), ("sample_every", sample_every)):
@@ -249,16 +262,27 @@ def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backe
     leader = scenario.leader.function()
     lay, slay = formation.layout, formation.signal_layout
     if sched.schedule is not None:
-        sched.schedule.warn_unreachable(horizon, isolated="FAULT_NO_REFERENCE, safe torque")
+        sched.schedule.warn_unreachable(horizon, isolated="attitude hold" if isolated == "hold"
+                                        else "FAULT_NO_REFERENCE, safe torque")
+    hold = {}                                   # drone -> attitude held since its isolation began
 
     def inputs_at(k, t, X, msgs):
-        """Every drone's ControllerInput at sample k (the graph, noise of that sample)."""
+        """Every drone's ControllerInput at sample k (the graph, noise and holds of that sample)."""
         th0, dth0, ddth0 = (np.array(v).ravel() for v in leader(t))
         theta, omega = sched.measured(k, X.reshape(n, 6)[:, :3], X.reshape(n, 6)[:, 3:])
         A_k, b_k = sched.graph(k)
-        return [ControllerInput(theta[i], omega[i], period,
-                                tuple(Slot(msgs[j], float(A_k[i, j]), bool(A_k[i, j] > 0)) for j in nbrs[i]),
-                                th0, dth0, ddth0, float(b_k[i])) for i in range(n)], th0, dth0
+        iso = sched.isolated(k) if isolated == "hold" else ()
+        for i in [i for i in hold if i not in iso]:
+            del hold[i]
+        out = []
+        for i in range(n):
+            slots = tuple(Slot(msgs[j], float(A_k[i, j]), bool(A_k[i, j] > 0)) for j in nbrs[i])
+            if i in iso:
+                h = hold.setdefault(i, theta[i].copy())
+                out.append(ControllerInput(theta[i], omega[i], period, slots, h, np.zeros(3), np.zeros(3), 1.0))
+            else:
+                out.append(ControllerInput(theta[i], omega[i], period, slots, th0, dth0, ddth0, float(b_k[i])))
+        return out, th0, dth0
 
     tmp = None
     if backend == "c" and build_dir is None:
@@ -279,6 +303,7 @@ def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backe
         torque = np.zeros((periods, n, 3))
         torque_cmd = np.zeros((periods, n, 3))
         faults = np.zeros((periods, n), dtype=np.int64)
+        holding = np.zeros((periods, n), dtype=bool)
         xs, sigs, aggs = [], [], []
         recording = []
         dh_slice = [refs[i].state.slice("d_hat") if "d_hat" in refs[i].state else None for i in range(n)]
@@ -295,6 +320,7 @@ def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backe
                 sigs.append(_pack_signals(slay, formation, refs, states, inputs, outs, d_hat, X, t, th0, dth0,
                                           sched.consistency(k, X)))
                 A = metrics_mod.initial_aggregate(n)
+            holding[k, list(hold)] = True
             for i in range(n):
                 torque[k, i] = outs[i].torque
                 torque_cmd[k, i] = outs[i].torque_cmd
@@ -343,8 +369,9 @@ def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backe
     if ws is not None and not ws < t_end:
         ws = None
     m = metrics_mod.compute(result, ws, scenario.sim.dtilde_threshold)
-    return SILRun(result, m, torque[:m_chunks * sample_every], torque_cmd[:m_chunks * sample_every],
-                  faults[:m_chunks * sample_every], tuple(recording), specs, backend)
+    k_run = m_chunks * sample_every
+    return SILRun(result, m, torque[:k_run], torque_cmd[:k_run], faults[:k_run], holding[:k_run],
+                  tuple(recording), specs, backend)
 
 
 def _pack_state(lay, X, states, refs) -> np.ndarray:
@@ -429,6 +456,10 @@ class _FaultsAtSamples:
         if self.schedule is None or self._noise is None:
             return theta, omega
         return theta + self._noise[0][k], omega + self._noise[1][k]
+
+    def isolated(self, k: int) -> tuple:
+        """0-based drones that receive from nobody and are not pinned at sample k."""
+        return () if self.schedule is None else self._mode(k).isolated
 
     def effectiveness(self, k: int):
         return 1.0 if self.schedule is None else self._mode(k).effectiveness

@@ -624,6 +624,13 @@ On a fault the step outputs the safe torque in `torque` and `torque_cmd`, transm
 message carrying the fault bits, and holds the internal state (only `tick` advances);
 `state.faults` keeps the OR of all faults. A NaN or infinite input never yields a NaN torque.
 
+`NO_REFERENCE` (every slot invalid and `leader_weight = 0`, e.g. after a link loss) is a
+situation the application can foresee. The safe torque does not stabilise the drone, so rather
+than letting the step fault, **hold the attitude**: from the first sample without a
+reference, pass `leader_weight = 1`, `theta0` = the attitude measured at that sample, and
+`dtheta0 = ddtheta0 = 0`, until a slot is valid again. The law then steers to that attitude.
+This is what symform's continuous model and its software-in-the-loop runs do.
+
 ## Rates, time, precision
 
 The step is designed for a fixed period T = @PERIOD_S@ s; the law's gains (K up to @KMAX@ 1/s)
