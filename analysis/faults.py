@@ -1,6 +1,7 @@
 """Faults in flight: run every scenario of ``analysis/faults/*.toml`` and write ``reports/faults/``.
 
-    python analysis/faults.py [--quick] [--out DIR] [--backend auto|native|vm] [NAME ...]
+    python analysis/faults.py [--quick] [--out DIR] [--backend auto|native|vm] [--sampled auto|c|python|none]
+                              [NAME ...]
 
 Each TOML file is the paper's scenario with one kind of fault (link loss, switching topology,
 delay, actuator loss, noise, followers cut off). ``--quick`` shortens every run to 0.5 s (fault
@@ -28,6 +29,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help=f"{QUICK_HORIZON:g} s runs, fault times scaled")
     p.add_argument("--out", help="output folder (default: reports/faults, or a temporary folder with --quick)")
     p.add_argument("--backend", choices=["auto", "native", "vm"], help="simulation backend (default: auto)")
+    p.add_argument("--sampled", choices=["auto", "c", "python", "none"],
+                   help="also fly the generated controller under each fault: its C (c), its CasADi reference "
+                        "(python), C when a compiler is there (auto, the default; --quick: python), or not (none)")
     args = p.parse_args(argv)
     files = {f.stem: f for f in sorted((HERE / "faults").glob("*.toml"))}
     names = args.names or list(files)
@@ -42,8 +46,9 @@ def main(argv: list[str] | None = None) -> int:
     root = HERE.parent
     sources = {n: files[n].relative_to(root) if files[n].is_relative_to(root) else files[n] for n in names}
     backend = args.backend or ("vm" if args.quick else None)
+    sampled = args.sampled or ("python" if args.quick else "auto")
     faults.build(scenarios, out, backend=backend, sources=sources,
-                 progress=lambda s: print(s, flush=True))
+                 sampled_backend=None if sampled == "none" else sampled, progress=lambda s: print(s, flush=True))
     return 0
 
 

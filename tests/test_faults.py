@@ -512,3 +512,39 @@ def test_analysis_faults_quick_writes_the_report(tmp_path):
             assert e.get("applied_within_bounds") is True
     assert doc["unreachable"]["unreachable"] == [{"start": 0.125, "end": 0.5, "drones": [2, 4], "isolated": [2]}]
     assert doc["link_loss"]["unreachable"] == []
+    # the generated controller flown under every fault (its Python reference at --quick size)
+    assert "## The generated controller under the same faults" in md
+    for key, d in doc.items():
+        e = d["sampled"]
+        assert e["backend"] == "python" and e["omega_dot"] == "estimated" and e["ran_to"] == 0.5
+        assert e["sampled"]["tracking_error_max"] > 0 and e["continuous"]["status"] == "ok"
+        assert e["sampled"]["window"] == d["window"]
+        assert f"| {key} | " in md.split("## The generated controller")[1]
+    # drone 2 is isolated from 0.125 s: held (not faulted) on each of its 375 samples to the end
+    assert doc["unreachable"]["sampled"]["held_samples"] == [0, 375, 0, 0]
+    assert not any(any(d["sampled"]["faulted_samples"]) for d in doc.values())
+
+
+def test_fault_report_flies_the_generated_controller_or_says_why_not(tmp_path):
+    """A fault on the 1 ms controller grid is flown (held drone counted); one between two
+    controller samples (5.5 ms) is not, and the report says why instead of failing."""
+    import json
+
+    from symform.report import faults as report_faults
+
+    on = scenario.loads(doc('[[faults]]\nkind = "link_loss"\nedge = [1, 2]\nstart = 0.005',
+                            top='protocols = ["SIDO", "COM"]'))
+    off = scenario.loads(doc('[[faults]]\nkind = "link_loss"\nedge = [1, 3]\nstart = 0.0055',
+                             top='protocols = ["SIDO", "COM"]'))
+    with pytest.warns(UnreachableWarning):
+        path = report_faults.build({"on": on, "off": off}, tmp_path, progress=None, backend="vm",
+                                   sampled_backend="python")
+    md = path.read_text()
+    got = json.loads((tmp_path / "metrics.json").read_text())["faults"]
+    assert got["on"]["sampled"]["held_samples"] == [0, 15, 0, 0]              # 5 ms .. 20 ms, drone 2
+    assert got["on"]["sampled"]["continuous"]["status"] == "ok"
+    assert "fault time: expected a whole number of controller periods (0.001 s), received 0.0055 s" in \
+        got["off"]["sampled"]["not_flown"]
+    assert "- `off`: not flown (" in md and "| on | " in md.split("## The generated controller")[1]
+    with pytest.raises(ParameterError, match="sampled_backend: expected one of 'auto', 'c', 'python', None"):
+        report_faults.build({"on": on}, tmp_path / "x", progress=None, sampled_backend="fortran")

@@ -23,6 +23,7 @@ What is measured, per protocol (every number from the simulation's per-step accu
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -38,7 +39,8 @@ from ..study import run_protocols
 from . import figures
 from .numbers import fmt as _fmt  # one number format for every report
 
-__all__ = ["onset", "fault_window", "measure", "section", "figure", "build", "shrink"]
+__all__ = ["onset", "fault_window", "measure", "sampled", "section", "sampled_section", "figure", "build",
+           "shrink", "SAMPLED_PROTOCOL"]
 
 
 def onset(scenario: Scenario) -> float:
@@ -140,6 +142,61 @@ def measure(scenario: Scenario, runs: dict, baseline: dict | None = None, errors
     return doc
 
 
+#: The protocol the generated controller is flown with in the fault report.
+SAMPLED_PROTOCOL = "SIDO"
+
+
+def sampled(scenario: Scenario, protocol: str = SAMPLED_PROTOCOL, *, backend: str = "c",
+            sim_backend: str | None = None, progress=None) -> dict:
+    """The generated per-drone controller under the scenario's faults, beside the continuous loop.
+
+    The sampled loop is :func:`symform.codegen.sil.run` (``backend`` ``"c"``: the generated C,
+    compiled, in double precision; ``"python"``: its CasADi reference), the continuous one the
+    scenario's closed loop with faults in the same ``Omega_id'`` mode, the one the messages
+    carry (``estimated``). Both are measured over :func:`fault_window`. The sampled run has
+    no envelope: it runs to the end. Returns a JSON-ready dict.
+    """
+    import tempfile
+
+    from ..codegen import sil
+    from ..codegen.discrete import spec_from_scenario
+
+    say = progress or (lambda s: None)
+    w0, w1 = fault_window(scenario)
+    thr = scenario.sim.dtilde_threshold
+    say(f"  the generated controller ({backend}), {protocol}")
+    period = spec_from_scenario(scenario, protocol, 1).period
+    periods, first = (int(round(v / period)) for v in (scenario.sim.horizon, w0))
+    every = math.gcd(10, periods, first)      # a stored sample where the window starts (every sample costs ~5 ms)
+    with tempfile.TemporaryDirectory(prefix="symform_sil_") as d:
+        run = sil.run(scenario, protocol, backend=backend, build_dir=d if backend == "c" else None, window_start=w0,
+                      sample_every=every)
+    spec = run.specs[0]
+    m = metrics_mod.compute(run.result, w0, thr, window_end=min(w1, float(run.result.time[-1])))
+    entry = {"protocol": protocol, "backend": backend, "precision": spec.precision, "period": spec.period,
+             "omega_dot": spec.law.omega_dot, "wall_time_s": run.result.meta["wall_time_s"],
+             "ran_to": float(run.result.time[-1]),
+             "held_samples": run.holding.sum(axis=0).tolist(),
+             "faulted_samples": (run.faults != 0).sum(axis=0).tolist(),
+             "sampled": _summary(m, _bounds(run.result))}
+    errors: dict = {}
+    only = scenario.with_(protocols=tuple(c for c in scenario.protocols if c.name == protocol))
+    runs = run_protocols(only, omega_dot=spec.law.omega_dot, backend=sim_backend,
+                         on_error=lambda name, exc: errors.__setitem__(name, exc))
+    if protocol in runs:
+        r = runs[protocol].result
+        entry["continuous"] = {"status": "ok", **_summary(metrics_mod.compute(r, w0, thr, window_end=w1), _bounds(r))}
+    else:
+        exc = errors[protocol]
+        entry["continuous"] = {"status": "stopped", "message": str(exc)}
+        res = exc.result
+        if res is not None and len(res.time) > 1:
+            entry["continuous"]["stopped_at"] = float(res.time[-1])
+            if res.time[-1] > w0:
+                entry["continuous"].update(_summary(metrics_mod.compute(res, w0, thr), _bounds(res)))
+    return entry
+
+
 # ---------------------------------------------------------------------- markdown
 def _ratio(a, b) -> str:
     if a is None or b is None or b == 0:
@@ -160,6 +217,57 @@ def unreachable_lines(doc: dict) -> list[str]:
                    "drones that still hear other followers keep the formation law and follow them. Every run continues "
                    "for all drones, with finite values.")
     return out
+
+
+def sampled_section(docs: dict, level: int = 2) -> list[str]:
+    """Markdown lines: the generated controller under every fault (docs with a ``sampled`` entry)."""
+    rows = [(k, d["sampled"]) for k, d in docs.items() if d.get("sampled") and "not_flown" in d["sampled"]]
+    skipped = [f"- `{k}`: not flown ({e['not_flown']})" for k, e in rows]
+    rows = [(k, d["sampled"]) for k, d in docs.items() if d.get("sampled") and "not_flown" not in d["sampled"]]
+    if not rows:
+        return [f"{'#' * level} The generated controller under the same faults", ""] + skipped + [""] if skipped else []
+    e0 = rows[0][1]
+    what = ("the generated C, compiled, double precision" if e0["backend"] == "c" else
+            "the controller's CasADi reference step, which the C equals")
+    h = "#" * level
+    L = [f"{h} The generated controller under the same faults", "",
+         f"Each fault scenario is flown again with every drone's torque from the per-drone controller that "
+         f"`symform codegen` emits ({what}). It is sampled at {1 / e0['period']:g} Hz with a zero-order hold, and "
+         f"the plant is integrated by RK4 in between (`symform.codegen.sil`). The faults reach the controller as "
+         f"they would reach a flight controller:", "",
+         "- a lost link is an invalid slot;",
+         "- a switch re-weights the slots and the pinning;",
+         "- a delay adds whole periods to the messages;",
+         "- the measurements carry the continuous run's noise draws;",
+         "- a dead actuator scales the torque the plant receives;",
+         "- a drone that receives from nobody is pinned by the application to the attitude it measured at that "
+         "moment (the recipe in the generated README).", "",
+         f"Beside it is the continuous closed loop with the same faults, in the Ω̇_id mode the messages realise "
+         f"(`{e0['omega_dot']}`). The protocol is {e0['protocol']}, and the windows are those of the sections "
+         f"above.", "",
+         "| fault | sampled: tracking max (rad) | sampled: consistency max (rad) | sampled: commanded U beyond "
+         "bounds (% of steps, window) | samples held / faulted (per drone) | continuous: tracking max (rad) | "
+         "continuous: consistency max (rad) | sampled / continuous (tracking) |",
+         "|---|---|---|---|---|---|---|---|"]
+    for key, e in rows:
+        sm, ct = e["sampled"], e["continuous"]
+        cont_t = _fmt(ct.get("tracking_error_max"))
+        if ct["status"] != "ok":
+            at = ct.get("stopped_at")
+            cont_t += (" (**stopped**)" if at is None else
+                       f" (**stopped at {_fmt(at)} s**{', before the window' if at <= e['sampled']['window'][0] else ''})")
+        held = ", ".join(map(str, e["held_samples"])) + " / " + ", ".join(map(str, e["faulted_samples"]))
+        L.append(f"| {key} | {_fmt(sm['tracking_error_max'])} | {_fmt(sm['consistency_error_max'])} | "
+                 f"{_fmt(sm['commanded_beyond_bounds_pct_window'])} | {held} | {cont_t} | "
+                 f"{_fmt(ct.get('consistency_error_max'))} | "
+                 f"{_ratio(sm['tracking_error_max'], ct.get('tracking_error_max'))} |")
+    L += ["", "Errors are the largest over drones and axes, over the fault window. The sampled and continuous "
+          "loops differ by the sampling:", "",
+          "- a zero-order hold on loops with K T = 0.5 at 1 kHz;",
+          "- neighbour data one period old, compensated by the controller's `neighbour_delay` option.", "",
+          "A continuous run that left the scenario's envelope is measured up to where it stopped. The sampled run "
+          "has no envelope.", ""]
+    return L + (skipped + [""] if skipped else [])
 
 
 def section(doc: dict, figure_name: str | None = None, level: int = 2, title: str = "Faults") -> list[str]:
@@ -303,7 +411,7 @@ def run_scenario(scenario: Scenario, *, progress=None, backend: str | None = Non
 
 
 def build(scenarios: dict, out: str | Path, *, progress: Callable[[str], None] | None = print,
-          backend: str | None = None, sources: dict | None = None) -> Path:
+          backend: str | None = None, sources: dict | None = None, sampled_backend: str | None = "auto") -> Path:
     """Run each fault scenario and its fault-free twin; write ``report.md``, ``metrics.json`` and figures.
 
     Parameters
@@ -315,6 +423,9 @@ def build(scenarios: dict, out: str | Path, *, progress: Callable[[str], None] |
         Output folder (created).
     sources : dict of str, optional
         The TOML file of each scenario, quoted in the report.
+    sampled_backend : str or None
+        Also fly the generated controller under each scenario's faults (:func:`sampled`):
+        ``"c"``, ``"python"``, ``"auto"`` (C when a compiler is there) or ``None`` (not at all).
 
     Returns
     -------
@@ -324,6 +435,14 @@ def build(scenarios: dict, out: str | Path, *, progress: Callable[[str], None] |
     from .paper import _write
 
     say = progress or (lambda s: None)
+    choices = ("auto", "c", "python", None)
+    if sampled_backend not in choices:
+        raise ParameterError(f"sampled_backend: expected one of {', '.join(map(repr, choices))}, "
+                             f"received {sampled_backend!r}")
+    if sampled_backend == "auto":
+        from .. import native
+
+        sampled_backend = "c" if native.available() else "python"
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -341,6 +460,12 @@ def build(scenarios: dict, out: str | Path, *, progress: Callable[[str], None] |
         say(f"{key}: {'; '.join(f.describe() for f in sc.faults)}")
         runs, errors = run_scenario(sc, progress=say, backend=backend)
         doc = measure(sc, runs, baseline, errors)
+        if sampled_backend is not None and any(c.name == SAMPLED_PROTOCOL for c in sc.protocols):
+            try:
+                doc["sampled"] = sampled(sc, backend=sampled_backend, sim_backend=backend, progress=say)
+            except ParameterError as exc:          # e.g. fault times off the controller's period grid
+                say(f"  the generated controller was not flown: {exc}")
+                doc["sampled"] = {"not_flown": str(exc)}
         if sources and key in sources:
             doc["source"] = str(sources[key])
         docs[key] = doc
@@ -401,6 +526,7 @@ def _markdown(docs: dict, figs: dict, scenarios: dict, wall: float, sources: dic
         L += section(d, figs[key].name if key in figs else None, level=2, title=f"`{key}` — {d['scenario']}")
         if sources and key in sources:
             L += [f"Scenario file: `{sources[key]}`.", ""]
+    L += sampled_section(docs)
     L += ["## How the faults are simulated", "",
           "- Every fault quantity is held over an integration step and changes at step boundaries (fault times are "
           "whole numbers of steps); time is the integer step count.",
