@@ -424,7 +424,7 @@ class Formation:
         q, g = law.u_affine.map(n)(X, ca.vertcat(S, zeros3), leadn, ca.DM(self.param_matrix))
         if self.config.omega_dot == "exact":
             d_tx = self.disturbance.function().map(n)(theta, omega, ca.repmat(t, 1, n))
-        elif self.config.observer:
+        elif "d_hat" in law.state:                      # the law's estimate (the paper's observer or its own)
             d_tx = X[rows("d_hat"), :]
         else:
             d_tx = zeros3
@@ -611,7 +611,7 @@ class Formation:
             base = _coriolis_matrix(omega, J) + d
             G = ca.DM(1.0 / J) * sv["eff"]
         else:
-            d_hat = X[st.slice("d_hat"), :] if self.config.observer else ca.MX.zeros(3, n)
+            d_hat = X[st.slice("d_hat"), :] if "d_hat" in st else ca.MX.zeros(3, n)
             base = _coriolis_matrix(Xm[st.slice("omega"), :], J) + d_hat
             G = ca.DM(1.0 / J)
         s_domega, residual = _jacobi(q, g, base, G, lo, hi, WT, self.sweeps)

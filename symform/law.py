@@ -14,7 +14,12 @@ Equations (paper's names; ``c = sum_j a_ij + b_i0``; ``s_theta = sum_j a_ij Thet
   the differentiator, ``mu_1 = mu_0 + lambda_0`` and the observer (:mod:`symform.observer`);
 * the actual law ``U = -G^{-1} [K_omega E~_omega + F + D^ - Omega_id' + P_omega xi_omega + c (E~_theta - xi_theta)]``.
 
-SIDO, IDO and COM are three :class:`LawConfig` values of the one :class:`DroneLaw`.
+Each equation is one part of a :class:`~symform.lawdef.LawDefinition`; SIDO, IDO and COM are three
+definitions (:data:`SIDO_LAW`, :data:`IDO_LAW`, :data:`COM_LAW`) built from those parts with the
+same public API a user's law goes through (:mod:`symform.lawdef`), and :class:`DroneLaw` assembles
+any definition. :data:`SIDO_PLUS_LAW` is the first law defined that way: SIDO with
+``c (E~_theta + xi_theta)`` in place of ``c (E~_theta - xi_theta)``, which cancels the
+``2 c E~_omega . xi_theta`` term the paper's law leaves in V'.
 """
 from __future__ import annotations
 
@@ -25,10 +30,12 @@ import numpy as np
 
 from . import model, observer
 from .errors import ParameterError, ProblemList, real_array
+from .lawdef import Auxiliary, LawDefinition, LawDefinitionError, Observer, PaperObserver, Signals, evaluate
 from .layout import AXES, Block
 from .observer import DifferentiatorConfig
 
 __all__ = ["Gains", "PAPER_GAINS", "LawConfig", "PROTOCOLS", "OMEGA_DOT_MODES", "DroneLaw",
+           "SIDO_LAW", "IDO_LAW", "COM_LAW", "SIDO_PLUS_LAW", "PAPER_AUXILIARY", "LAWS",
            "aux_dynamics", "neighbour_error", "virtual_control", "rate_error", "control_law",
            "z_omega_dynamics"]
 
@@ -116,7 +123,12 @@ class LawConfig:
     observer_init : str
         ``"consistent"``: ``Z_omega(0) = E~_omega(0)`` so ``mu_0(0) = 0`` and the differentiator
         starts on its input (``z_0(0) = mu_0(0)``); ``"zero"``: every observer state starts at 0.
-        ``D^(0) = 0`` and the integral state starts at 0 in both.
+        ``D^(0) = 0`` and the integral state starts at 0 in both. (The paper's observer only; a
+        law's own observer starts at 0.)
+    definition : LawDefinition, optional
+        The law itself (:mod:`symform.lawdef`). Given, ``observer`` and ``antisat`` follow from
+        it (the paper's observer; the paper's auxiliary system); omitted, the paper's law with
+        the observer and auxiliary system that ``observer`` and ``antisat`` select.
     """
 
     name: str = "SIDO"
@@ -125,9 +137,16 @@ class LawConfig:
     omega_dot: str = "exact"
     ido_observer_input: str = "commanded"
     observer_init: str = "consistent"
+    definition: LawDefinition | None = None
 
     def __post_init__(self):
         p = ProblemList("law options")
+        if self.definition is not None:
+            if not isinstance(self.definition, LawDefinition):
+                p.add("definition", "a symform.lawdef.LawDefinition or None", type(self.definition).__name__)
+                p.raise_if_any(ParameterError)
+            object.__setattr__(self, "observer", self.definition.has_paper_observer)
+            object.__setattr__(self, "antisat", self.definition.auxiliary == PAPER_AUXILIARY)
         if self.omega_dot not in OMEGA_DOT_MODES:
             p.add("omega_dot", "one of " + ", ".join(map(repr, OMEGA_DOT_MODES)), self.omega_dot)
         if self.ido_observer_input not in IDO_INPUTS:
@@ -148,21 +167,24 @@ class LawConfig:
     def observer_uses_applied_torque(self) -> bool:
         return self.observer and not self.antisat and self.ido_observer_input == "applied"
 
+    @property
+    def law(self) -> LawDefinition:
+        """The definition :class:`DroneLaw` assembles (the paper's, selected by the flags, when none was given)."""
+        if self.definition is not None:
+            return self.definition
+        return _paper_family(self.observer, self.antisat)
+
     def describe(self) -> str:
-        parts = ["observer " + ("on" if self.observer else "off"),
-                 "anti-saturation " + ("on" if self.antisat else "off"),
-                 f"Omega_id' mode {self.omega_dot}"]
+        d = self.law
+        parts = []
+        if d.name not in ("SIDO", "IDO", "COM", "paper law, no observer"):
+            parts.append(f"law {d.name!r}" + (f" ({d.description})" if d.description else ""))
+        parts += ["observer " + ("on" if self.observer else "own" if isinstance(d.observer, Observer) else "off"),
+                  "anti-saturation " + ("on" if self.antisat else "own" if d.auxiliary is not None else "off"),
+                  f"Omega_id' mode {self.omega_dot}"]
         if self.observer and not self.antisat:
             parts.append(f"observer driven by the {self.ido_observer_input} torque")
         return ", ".join(parts)
-
-
-#: The paper's three protocols, as configurations of one law.
-PROTOCOLS = {
-    "SIDO": LawConfig("SIDO", observer=True, antisat=True),
-    "IDO": LawConfig("IDO", observer=True, antisat=False),
-    "COM": LawConfig("COM", observer=False, antisat=False),
-}
 
 
 # ---------------------------------------------------------------------- the equations
@@ -202,6 +224,85 @@ def z_omega_dynamics(f, g, u, d_hat, omega_id_dot, xi_theta, xi_omega, p_omega, 
     return f + g * u + d_hat - omega_id_dot + p_omega * xi_omega + c * xi_theta   # paper: Z_Omega dot
 
 
+def lyapunov_candidate(e_theta, xi_theta, e_omega, xi_omega):
+    """``V_i = 1/2 (|E~_theta|^2 + |xi_theta|^2 + |E~_omega|^2 + |xi_omega|^2)`` (paper: Lyapunov candidate)."""
+    return 0.5 * (ca.sumsqr(e_theta) + ca.sumsqr(xi_theta) + ca.sumsqr(e_omega) + ca.sumsqr(xi_omega))
+
+
+# ---------------------------------------------------------------------- the paper's laws as definitions
+# Each part is a function of one drone's named signals (symform.lawdef.Signals) calling the equation above.
+def paper_e_theta(s):
+    return neighbour_error(s.theta, s.s_theta, s.deg, s.b, s.theta0, s.xi_theta)
+
+
+def paper_virtual_control(s):
+    return virtual_control(s.e_theta, s.s_omega, s.b, s.dtheta0, s.xi_theta, s.k_theta, s.p_theta, s.c)
+
+
+def paper_e_omega(s):
+    return rate_error(s.omega, s.omega_id, s.xi_omega)
+
+
+def paper_control_law(s):
+    return control_law(s.e_theta, s.e_omega, s.f, s.g, s.d_hat, s.omega_id_dot, s.xi_theta, s.xi_omega,
+                       s.k_omega, s.p_omega, s.c)
+
+
+def corrected_control_law(s):
+    """``U = -G^{-1}[K_omega E~_omega + F + D^ - Omega_id' + P_omega xi_omega + c (E~_theta + xi_theta)]`` (SIDO+).
+
+    The paper's law with ``+ xi_theta``: along the closed loop ``E~_omega' = -K_omega E~_omega - D~ -
+    c E~_theta`` (the paper's law gives ``... + 2 c xi_theta``), so the ``E~_theta . E~_omega`` terms of V'
+    cancel and no ``E~_omega . xi_theta`` term remains (checked exactly: ``symform.verify.lyapunov``).
+    """
+    return -(s.k_omega * s.e_omega + s.f + s.d_hat - s.omega_id_dot + s.p_omega * s.xi_omega
+             + s.c * (s.e_theta + s.xi_theta)) / s.g
+
+
+def paper_xi_theta_rate(s):
+    return aux_dynamics(s.xi_theta, s.xi_omega, s.p_theta, s.p_omega, s.c, s.g, s.delta_u)[0]
+
+
+def paper_xi_omega_rate(s):
+    return aux_dynamics(s.xi_theta, s.xi_omega, s.p_theta, s.p_omega, s.c, s.g, s.delta_u)[1]
+
+
+def paper_lyapunov(s):
+    return lyapunov_candidate(s.e_theta, s.xi_theta, s.e_omega, s.xi_omega)
+
+
+#: The paper's auxiliary anti-saturation system.
+PAPER_AUXILIARY = Auxiliary((("xi_theta", paper_xi_theta_rate, "auxiliary state xi_Theta", "rad"),
+                             ("xi_omega", paper_xi_omega_rate, "auxiliary state xi_Omega", "rad/s")))
+
+#: The paper's laws, each defined through :class:`~symform.lawdef.LawDefinition`.
+SIDO_LAW = LawDefinition("SIDO", paper_e_theta, paper_virtual_control, paper_e_omega, paper_control_law,
+                         PAPER_AUXILIARY, PaperObserver("printed"), paper_lyapunov,
+                         "the paper's law with its auxiliary system and observer")
+IDO_LAW = SIDO_LAW.with_(name="IDO", auxiliary=None, description="the paper's law with its observer, no auxiliary system")
+COM_LAW = IDO_LAW.with_(name="COM", observer=None, description="the paper's law, no observer, no auxiliary system")
+_AUX_ONLY_LAW = SIDO_LAW.with_(name="paper law, no observer", observer=None,
+                               description="the paper's law with its auxiliary system, no observer")
+#: SIDO with the corrected coupling term (see :func:`corrected_control_law`).
+SIDO_PLUS_LAW = SIDO_LAW.with_(name="SIDO+", control_law=corrected_control_law,
+                               description="SIDO with c (E~_theta + xi_theta) in the law")
+
+
+def _paper_family(observer: bool, antisat: bool) -> LawDefinition:
+    return {(True, True): SIDO_LAW, (True, False): IDO_LAW, (False, False): COM_LAW,
+            (False, True): _AUX_ONLY_LAW}[(bool(observer), bool(antisat))]
+
+
+#: The paper's three protocols, and SIDO+ (the corrected law), as configurations of their definitions.
+PROTOCOLS = {
+    "SIDO": LawConfig("SIDO", definition=SIDO_LAW),
+    "IDO": LawConfig("IDO", definition=IDO_LAW),
+    "COM": LawConfig("COM", definition=COM_LAW),
+}
+#: Built-in protocols beyond the paper's (a scenario lists them by name, like the paper's).
+LAWS = {"SIDO+": LawConfig("SIDO+", definition=SIDO_PLUS_LAW)}
+
+
 # ---------------------------------------------------------------------- one drone, assembled
 def _param_block(order: int) -> Block:
     fields = [("inertia", 3, "J_x, J_y, J_z", "N m s^2/rad"),
@@ -213,16 +314,18 @@ def _param_block(order: int) -> Block:
     return Block(fields)
 
 
-def _state_block(cfg: LawConfig, order: int) -> Block:
+def _state_block(d: LawDefinition, order: int) -> Block:
+    """One drone's state: Theta, Omega, the auxiliary states, the observer's states (in this order)."""
     fields = [("theta", 3, "attitude Theta_i", "rad"), ("omega", 3, "rates Omega_i", "rad/s")]
-    if cfg.antisat:
-        fields += [("xi_theta", 3, "auxiliary state xi_Theta", "rad"),
-                   ("xi_omega", 3, "auxiliary state xi_Omega", "rad/s")]
-    if cfg.observer:
+    if d.auxiliary is not None:
+        fields += [(name, 3, doc, unit) for name, _, doc, unit in d.auxiliary.states]
+    if isinstance(d.observer, PaperObserver):
         fields += [("z_omega", 3, "observer state Z_Omega", "rad/s"),
                    ("d_hat", 3, "disturbance estimate D^", "rad/s^2"),
                    ("eta", 3, "integral of sgn(mu_1)", "s")]
         fields += [(f"sigma{k}", 3, f"differentiator state z_{k} (paper: sigma)", "") for k in range(order + 1)]
+    elif isinstance(d.observer, Observer):
+        fields += [(name, 3, doc, unit) for name, _, doc, unit in d.observer.states]
     return Block(fields)
 
 
@@ -278,10 +381,11 @@ class DroneLaw:
     def __init__(self, cfg: LawConfig, diff: DifferentiatorConfig = observer.PAPER_DIFFERENTIATOR,
                  *, free_saturation: bool = False):
         self.cfg = cfg
+        self.definition = cfg.law
         self.diff = diff
         self.free_saturation = bool(free_saturation)
         n = diff.order
-        self.state = _state_block(cfg, n)
+        self.state = _state_block(self.definition, n)
         self.params = _param_block(n)
         self.signals = SIGNALS
 
@@ -313,51 +417,79 @@ class DroneLaw:
         jac = ca.jacobian(u, s_domega)
         g = ca.diag(jac)
         if ca.depends_on(g, s_domega) or not (jac.sparsity().is_diag() or jac.nnz() == 0):
-            raise AssertionError("internal: U is expected to be affine and diagonal in s_domega")  # pragma: no cover
+            raise LawDefinitionError(
+                f"law {self.definition.name!r}: expected U affine and diagonal in the neighbours' accelerations "
+                f"s_domega (the closed loop solves U = q + g s_domega), received dU/ds_domega with "
+                f"{jac.nnz()} non-zeros" + (" that depend on s_domega" if ca.depends_on(g, s_domega) else ""))
         self.u_affine = ca.Function("u_affine", [x, nbr, lead, p], [q, g],
                                     ["x", "nbr", "leader", "p"], ["q", "g"])
 
     # ------------------------------------------------------------------
     def _build(self, s: dict) -> dict:
-        cfg, n = self.cfg, self.diff.order
+        """Assemble the definition's parts in the order of their dependencies (module docstring)."""
+        cfg, n, d = self.cfg, self.diff.order, self.definition
         zero = ca.SX.zeros(3)
         theta, omega = s["theta"], s["omega"]
         J = s["inertia"]
         c = s["deg"] + s["b"]                                   # paper: sum_j a_ij + b_i0
         f = model.coriolis(omega, J)
         g = model.input_gain(J)
-        xi_theta = s["xi_theta"] if cfg.antisat else zero
-        xi_omega = s["xi_omega"] if cfg.antisat else zero
-        d_hat = s["d_hat"] if cfg.observer else zero
+        aux = d.auxiliary.states if d.auxiliary is not None else ()
+        own_obs = d.observer.states if isinstance(d.observer, Observer) else ()
+        sig = {k: s[k] for k in ("theta", "omega", "s_theta", "s_omega", "s_domega", "theta0", "dtheta0",
+                                 "ddtheta0", "inertia", "u_lower", "u_upper", "k_theta", "k_omega", "p_theta",
+                                 "p_omega", "h1", "h2", "deg", "b")}
+        sig.update(c=c, f=f, g=g, xi_theta=zero, xi_omega=zero, d_hat=zero)
+        sig.update({name: s[name] for name, *_ in aux + own_obs})
+        if d.observer is not None:
+            sig["d_hat"] = s["d_hat"]
 
-        # xi_theta' does not depend on U: it is needed inside Omega_id'.
-        xi_theta_dot, _ = aux_dynamics(xi_theta, xi_omega, s["p_theta"], s["p_omega"], c, g, zero)
+        def part(name, stage_sig, size=3):
+            return evaluate(getattr(d, name), Signals(stage_sig, name), name, size)
 
-        e_theta = neighbour_error(theta, s["s_theta"], s["deg"], s["b"], s["theta0"], xi_theta)
-        omega_id = virtual_control(e_theta, s["s_omega"], s["b"], s["dtheta0"], xi_theta,
-                                   s["k_theta"], s["p_theta"], c)
-        omega_id_dot = _along_flow(omega_id, [
-            (theta, omega), (s["s_theta"], s["s_omega"]), (s["s_omega"], s["s_domega"]),
-            (s["theta0"], s["dtheta0"]), (s["dtheta0"], s["ddtheta0"]),
-        ] + ([(xi_theta, xi_theta_dot)] if cfg.antisat else []))
-        e_omega = rate_error(omega, omega_id, xi_omega)
-        u = control_law(e_theta, e_omega, f, g, d_hat, omega_id_dot, xi_theta, xi_omega,
-                        s["k_omega"], s["p_omega"], c)
+        e_theta = part("e_theta", sig)
+        sig["e_theta"] = e_theta
+        omega_id = part("virtual_control", sig)
+        # auxiliary rates without the torque, for Omega_id' (an Omega_id' that needs the torque is not realisable)
+        du_free = ca.SX.sym("delta_u_placeholder", 3)
+        pre = dict(sig, omega_id=omega_id, omega_id_dot=zero, e_omega=zero, u=zero, u_sat=zero, delta_u=du_free)
+        pairs = [(theta, omega), (s["s_theta"], s["s_omega"]), (s["s_omega"], s["s_domega"]),
+                 (s["theta0"], s["dtheta0"]), (s["dtheta0"], s["ddtheta0"])]
+        for name, rate, *_ in aux:
+            if ca.depends_on(omega_id, s[name]):
+                pairs.append((s[name], evaluate(rate, Signals(pre, f"auxiliary.{name}"), f"auxiliary.{name}")))
+        for name, *_ in own_obs + (("d_hat",), ("z_omega",), ("eta",)):
+            if name in s and name in self.state and ca.depends_on(omega_id, s[name]):
+                raise LawDefinitionError(f"virtual_control of law {d.name!r}: expected no observer state, received "
+                                         f"a dependence on {name!r} (its rate needs the torque Omega_id' defines)")
+        omega_id_dot = _along_flow(omega_id, pairs)
+        if ca.depends_on(omega_id_dot, du_free):
+            raise LawDefinitionError(f"virtual_control of law {d.name!r}: expected Omega_id' free of the torque, "
+                                     f"received a dependence on delta_u through the auxiliary rates")
+        sig.update(omega_id=omega_id, omega_id_dot=omega_id_dot)
+        e_omega = part("e_omega", sig)
+        sig["e_omega"] = e_omega
+        u = part("control_law", sig)
         # the applied torque: sat(U), or (verification view) a free symbol standing for any applied torque
         u_sat = s["u_applied"] if self.free_saturation else model.sat(u, s["u_lower"], s["u_upper"])
         delta_u = u_sat - u                                      # paper: Delta U_i (Assumption 3)
         accel = model.angular_acceleration(omega, u_sat, s["d"], J)
+        sig.update(u=u, u_sat=u_sat, delta_u=delta_u)
 
         parts = {"theta": omega, "omega": accel}
+        d_hat = sig["d_hat"]
+        xi_theta, xi_omega = sig["xi_theta"], sig["xi_omega"]
         out = dict(f=f, g=g, c=c, e_theta=e_theta, omega_id=omega_id, omega_id_dot=omega_id_dot,
                    e_omega=e_omega, u_cmd=u, u_sat=u_sat, delta_u=delta_u, accel=accel,
                    d=s["d"], d_hat=d_hat, xi_theta=xi_theta, xi_omega=xi_omega)
-        if cfg.antisat:
-            parts["xi_theta"], parts["xi_omega"] = aux_dynamics(
-                xi_theta, xi_omega, s["p_theta"], s["p_omega"], c, g, delta_u)
-        if cfg.observer:
+        for name, rate, *_ in aux + own_obs:
+            parts[name] = evaluate(rate, Signals(sig, f"rate of {name}"), f"rate of {name}")
+        if isinstance(d.observer, PaperObserver):
             u_obs = u_sat if cfg.observer_uses_applied_torque else u
-            z_dot = z_omega_dynamics(f, g, u_obs, d_hat, omega_id_dot, xi_theta, xi_omega, s["p_omega"], c)
+            if d.observer.z_rate == "printed":
+                z_dot = z_omega_dynamics(f, g, u_obs, d_hat, omega_id_dot, xi_theta, xi_omega, s["p_omega"], c)
+            else:
+                z_dot = self._generic_z_rate(s, sig, parts, u_obs, pairs)
             mu0 = s["z_omega"] - e_omega                         # paper: mu_0i = Z_Omega i - E~_Omega i
             sigma = [s[f"sigma{k}"] for k in range(n + 1)]
             rho = [s[f"rho{k}"] for k in range(n + 1)]
@@ -369,9 +501,22 @@ class DroneLaw:
             out.update(mu0=mu0, mu1=mu1, lambda0=lambda0, z_omega_dot=z_dot, d_hat_dot=d_hat_dot)
         else:
             out.update(mu0=zero, mu1=zero, lambda0=zero)
+        V = part("lyapunov", sig, None)
+        out["V"] = ca.sum1(V) if V.shape == (3, 1) else V
         out["xdot"] = ca.vertcat(*[parts[fld.name] for fld in self.state])
         out["xdot_parts"] = parts
         return out
+
+    def _generic_z_rate(self, s, sig, parts, u_obs, pairs):
+        """``Z_Omega' = E~_Omega'`` along the flow with ``D := D^`` and the torque ``u_obs`` (PaperObserver)."""
+        J = s["inertia"]
+        omega_rate = model.angular_acceleration(s["omega"], u_obs, sig["d_hat"], J)
+        # auxiliary rates with that torque: Delta U = u_obs - U
+        obs_sig = dict(sig, u_sat=u_obs, delta_u=u_obs - sig["u"])
+        flow = [(s["theta"], s["omega"]), (s["omega"], omega_rate)] + pairs[1:5]
+        for name, rate, *_ in (self.definition.auxiliary.states if self.definition.auxiliary else ()):
+            flow.append((s[name], evaluate(rate, Signals(obs_sig, f"auxiliary.{name}"), f"auxiliary.{name}")))
+        return _along_flow(sig["e_omega"], flow)
 
     # ------------------------------------------------------------------
     def param_vector(self, drone: model.DroneParams, gains: Gains, deg: float, b: float) -> np.ndarray:

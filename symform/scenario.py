@@ -24,7 +24,8 @@ from . import graph as graph_mod
 from .closedloop import Formation
 from .errors import ProblemList, ScenarioError, SymformError, SymformTypeError, real_array
 from .graph import Topology
-from .law import PROTOCOLS, Gains, LawConfig, PAPER_GAINS
+from . import lawdef
+from .law import LAWS, PROTOCOLS, Gains, LawConfig, PAPER_GAINS
 from .layout import AXES
 from .metrics import DEFAULT_DTILDE_THRESHOLD
 from .model import PAPER_DISTURBANCE, PAPER_DRONE, PAPER_LEADER, Disturbance, DroneParams, Leader
@@ -623,16 +624,20 @@ def _from_doc(doc: dict, source: str) -> Scenario:
 
     # protocols
     custom = _table(doc, "custom_protocols", p)
-    known = dict(PROTOCOLS)
+    known = dict(PROTOCOLS, **LAWS)
     broken = set()  # custom protocols already reported: not "unknown" as well
     for cname, spec in custom.items():
         if not isinstance(spec, dict):
             p.add(f"custom_protocols.{cname}", "a table with observer and antisat", spec)
             broken.add(cname)
             continue
-        _unknown(spec, _CUSTOM, f"custom_protocols.{cname}.", p)
+        _unknown(spec, _CUSTOM | lawdef.TOML_KEYS, f"custom_protocols.{cname}.", p)
         try:
-            known[cname] = LawConfig(cname, observer=spec.get("observer", True), antisat=spec.get("antisat", True))
+            if set(spec) - _CUSTOM:      # a law of its own (symform.lawdef), in the safe expression grammar
+                known[cname] = LawConfig(cname, definition=lawdef.from_table(cname, spec, {
+                    k: c.law for k, c in known.items()}))
+            else:
+                known[cname] = LawConfig(cname, observer=spec.get("observer", True), antisat=spec.get("antisat", True))
         except SymformError as exc:
             _absorb(p, exc, f"custom_protocols.{cname}.")
             broken.add(cname)
@@ -799,8 +804,8 @@ def dumps(sc: Scenario) -> str:
         for k, v in items:
             lines.append(f"{k} = {_toml_value(v)}")
 
-    custom = [c for c in sc.protocols if c.name not in PROTOCOLS
-              or (PROTOCOLS[c.name].observer, PROTOCOLS[c.name].antisat) != (c.observer, c.antisat)]
+    builtin = dict(PROTOCOLS, **LAWS)
+    custom = [c for c in sc.protocols if c.name not in builtin or builtin[c.name].law != c.law]
     topo = sc.topology
     graph_items = [("name", topo.name)] if isinstance(topo.name, str) else []
     graph_items += [("n", topo.n), ("edges", [[s, t, w] if w != 1.0 else [s, t] for s, t, w in topo.edges])]
@@ -832,7 +837,15 @@ def dumps(sc: Scenario) -> str:
     table("law", [("omega_dot", sc.law.omega_dot), ("ido_observer_input", sc.law.ido_observer_input),
                   ("observer_init", sc.law.observer_init)])
     for c in custom:
-        table(f"custom_protocols.{_toml_key(c.name)}", [("observer", c.observer), ("antisat", c.antisat)])
+        items = ([("observer", c.observer), ("antisat", c.antisat)] if c.definition is None else
+                 lawdef.to_table(c.definition, {k: v.law for k, v in builtin.items()}))
+        if items is None:
+            raise ScenarioError(f"protocol {c.name!r}: a law with Python callables cannot be written as TOML; "
+                                f"write its parts as expression strings")
+        table(f"custom_protocols.{_toml_key(c.name)}", [(k, v) for k, v in items if not isinstance(v, dict)])
+        for k, v in items:
+            if isinstance(v, dict):
+                table(f"custom_protocols.{_toml_key(c.name)}.{k}", list(v.items()))
 
     def init(v):
         v = np.asarray(v)

@@ -57,10 +57,22 @@ class Derivation:
     w: list
     params: dict                     # label -> sympy symbol of the parameters
     setting: DroneSetting = field(repr=False)
+    P: sp.Matrix | None = None       # V = 1/2 z^T P z (None: V is not such a quadratic form)
+    why: str = ""                    # why the error dynamics cannot be certified ("" when they can be tried)
 
     @property
     def Q(self) -> sp.Matrix:
-        return (self.A + self.A.T) / 2
+        """The symmetric part of ``P A``: ``V' = z^T Q z + z^T P B w``."""
+        PA = self.A if self.P is None or self.P == sp.eye(len(self.z)) else self.P * self.A
+        return (PA + PA.T) / 2
+
+    @property
+    def PB(self) -> sp.Matrix:
+        return self.B if self.P is None or self.P == sp.eye(len(self.z)) else self.P * self.B
+
+    @property
+    def certifiable(self) -> bool:
+        return not self.why
 
     def cross_terms(self) -> list[dict]:
         """Terms of ``V'`` that couple different variables: the ones that remain and the ones that cancel."""
@@ -77,9 +89,10 @@ class Derivation:
                     out.append({"terms": f"{self.z_labels[i]} * {self.z_labels[j]}",
                                 "coefficient": f"{sp.sstr(self._c(A[j, i]))} + ({sp.sstr(self._c(A[i, j]))})",
                                 "cancels": True})
+        PB = self.PB
         for i in range(n):
             for m in range(len(self.w)):
-                b = sp.factor(self.B[i, m])
+                b = sp.factor(PB[i, m])
                 if b != 0:
                     out.append({"terms": f"{self.z_labels[i]} * {self.w_labels[m]}", "coefficient": sp.sstr(self._c(b)),
                                 "cancels": False})
@@ -91,11 +104,12 @@ class Derivation:
 
 
 def _z_w(st: DroneSetting):
+    """The error coordinates ``z`` (each transformed error followed by its auxiliary state: E~_theta, the
+    first auxiliary state, E~_omega, the others) and the inputs ``w`` of the mode."""
     cfg = st.cfg
-    names = [("E_theta", st.e["e_theta"]), ("xi_theta", st.state("xi_theta")),
-             ("E_omega", st.e["e_omega"]), ("xi_omega", st.state("xi_omega"))]
-    if not cfg.antisat:
-        names = [names[0], names[2]]
+    aux = list(cfg.law.auxiliary.names) if cfg.law.auxiliary is not None else []
+    names = [("E_theta", st.e["e_theta"])] + [(a, st.v[a]) for a in aux[:1]] + [("E_omega", st.e["e_omega"])] \
+        + [(a, st.v[a]) for a in aux[1:]]
     w = [("D~", st.v["dtilde"]), ("dU", st.v["delta_u"])]
     if cfg.omega_dot == "estimated":
         w.append(("sum_j a_ij D~_j", st.v["s_dtilde"]))
@@ -104,18 +118,37 @@ def _z_w(st: DroneSetting):
     return names, w
 
 
+def _invert(expr, var, new, what: str):
+    """``var`` as a function of ``new`` where ``new = expr`` is affine in ``var`` with a diagonal coefficient."""
+    jac = ca.jacobian(expr, var)
+    if ca.depends_on(jac, var) or not (jac.sparsity().is_diag() and jac.nnz() == var.numel()):
+        return None, (f"{what} is not affine in its state with a non-zero diagonal coefficient, so it is not a "
+                      f"change of variables the derivation can invert")
+    rest = ca.substitute(expr, var, ca.SX.zeros(var.numel()))
+    return (new - rest) / ca.diag(jac), ""
+
+
 def derive(cfg: LawConfig) -> Derivation:
-    """Compute ``A``, ``B`` for one follower and prove ``z' = A z + B w`` (see module docstring)."""
+    """Compute ``A``, ``B`` for one follower and prove ``z' = A z + B w`` (see module docstring).
+
+    Any law (:mod:`symform.lawdef`): where the error dynamics are not affine in ``(z, w)`` with
+    state-free ``A, B``, or the candidate is not ``V = 1/2 z^T P z`` with a constant ``P``, the
+    result says why in :attr:`Derivation.why` (and :func:`certify` then cannot certify).
+    """
     st = DroneSetting(cfg)
     s, e = st.law.sym, st.e
     zs, ws = _z_w(st)
     # new coordinates for theta and omega: E~_theta and E~_omega themselves
     Et, Eo = ca.SX.sym("Et", 3), ca.SX.sym("Eo", 3)
-    xi_t, xi_o = st.state("xi_theta"), st.state("xi_omega")
-    c = e["c"]
-    theta_z = (Et + s["s_theta"] + s["b"] * s["theta0"] + xi_t) / c       # inverts E~_theta's definition
-    omega_id_z = ca.substitute(e["omega_id"], s["theta"], theta_z)
-    omega_z = Eo + omega_id_z + xi_o                                       # inverts E~_omega's definition
+    why = []
+    theta_z, w1 = _invert(e["e_theta"], s["theta"], Et, "E~_theta")   # inverts E~_theta's definition
+    if theta_z is None:
+        why.append(w1)
+        theta_z = s["theta"]
+    omega_z, w2 = _invert(ca.substitute(e["e_omega"], s["theta"], theta_z), s["omega"], Eo, "E~_omega")
+    if omega_z is None:                                                  # inverts E~_omega's definition
+        why.append(w2)
+        omega_z = s["omega"]
 
     def to_z(expr):
         ex = st.present(expr)
@@ -130,11 +163,13 @@ def derive(cfg: LawConfig) -> Derivation:
     A = ca.jacobian(zdot, zvec)
     B = ca.jacobian(zdot, wvec)
     resid = zdot - ca.mtimes(A, zvec) - ca.mtimes(B, wvec)
-    vdot_z = to_z(st.ddt(0.5 * (ca.sumsqr(e["e_theta"]) + ca.sumsqr(xi_t) + ca.sumsqr(e["e_omega"]) + ca.sumsqr(xi_o))))
+    V_z = to_z(e["V"])
+    vdot_z = to_z(st.ddt(e["V"]))
+    Pz = ca.hessian(V_z, zvec)[0]
     # to SymPy: every free symbol that remains
     p = st.law.inputs["p"]
     groups = [("z", zvec), ("w", wvec), ("p", p)]
-    rest = [sym for sym in ca.symvar(ca.vertcat(ca.vec(A), ca.vec(B), resid, vdot_z))
+    rest = [sym for sym in ca.symvar(ca.vertcat(ca.vec(A), ca.vec(B), resid, vdot_z, V_z, ca.vec(Pz)))
             if not any(ca.depends_on(g, sym) for _, g in groups)]
     z_labels = [f"{nm}.{a}" for nm, _ in zs for a in AXES]
     w_labels = [f"{nm}.{a}" for nm, _ in ws for a in AXES]
@@ -147,16 +182,27 @@ def derive(cfg: LawConfig) -> Derivation:
             for lab in p_labels]
     rsym = [sp.Symbol(f"r{k}_{r.name()}", real=True) for k, r in enumerate(rest)]
     fun = ca.Function("derive", [zvec, wvec, p, ca.vertcat(*rest) if rest else ca.SX(0, 1)],
-                      [ca.vec(A), ca.vec(B), resid, vdot_z])
-    Af, Bf, Rf, Vf = function_to_sympy(fun, [zsym, wsym, psym, rsym])
+                      [ca.vec(A), ca.vec(B), resid, vdot_z, V_z, ca.vec(Pz)])
+    Af, Bf, Rf, Vf, V0, Pf = function_to_sympy(fun, [zsym, wsym, psym, rsym])
     nz, nw = len(zsym), len(wsym)
     Am = sp.Matrix(nz, nz, lambda i, j: _simplify(Af[i + j * nz]))
     Bm = sp.Matrix(nz, nw, lambda i, j: _simplify(Bf[i + j * nz]))
     identity = all(_simplify(r) == 0 for r in Rf)
     free = not (set().union(*[x.free_symbols for x in list(Am) + list(Bm)]) & (set(zsym) | set(wsym) | set(rsym)))
     vdot = _simplify(Vf[0])
+    Pm = sp.Matrix(nz, nz, lambda i, j: _simplify(Pf[i + j * nz]))
+    zz = sp.Matrix(zsym)
+    if set().union(*[x.free_symbols for x in Pm]) & (set(zsym) | set(wsym) | set(rsym)) \
+            or _simplify(V0[0] - (zz.T * Pm * zz)[0] / 2) != 0:
+        why.append("the candidate V is not a quadratic form 1/2 z^T P z with a constant P in the error coordinates "
+                   f"({', '.join(nm for nm, _ in zs)})")
+        Pm = None
+    if not identity:
+        why.append("the error dynamics are not affine in (z, w): z' - A z - B w does not simplify to 0")
+    elif not free:
+        why.append("A or B depend on the state: the error dynamics are not linear in z with constant coefficients")
     return Derivation(cfg, z_labels, w_labels, Am, Bm, identity, free, vdot, zsym, wsym,
-                      dict(zip(p_labels, psym)), st)
+                      dict(zip(p_labels, psym)), st, Pm, "; ".join(why))
 
 
 def _young_weights(der: Derivation) -> list:
@@ -171,13 +217,18 @@ def _young_weights(der: Derivation) -> list:
 
 def conditions(der: Derivation) -> dict:
     """Gain conditions for ``M(alpha = 0) > 0`` per axis: its LDL pivots, in the parameters."""
+    if not der.certifiable:
+        return {}
     K = sp.diag(*_young_weights(der))
-    M = -(der.Q + der.B * K * der.B.T / 2)
+    M = -(der.Q + der.PB * K * der.PB.T / 2)
     out = {}
     n_per = len(der.z) // 3
+    blocks = [[j * 3 + k for j in range(n_per)] for k in range(len(AXES))]
+    coupled = any(M[i, j] != 0 for a in range(3) for b in range(3) if a != b for i in blocks[a] for j in blocks[b])
+    if coupled:      # a law that couples the axes: the pivots of the whole matrix
+        return {"all": [der._c(pv) for pv in _ldl_pivots(M)]}
     for k, ax in enumerate(AXES):
-        idx = [j * 3 + k for j in range(n_per)]
-        sub = M.extract(idx, idx)
+        sub = M.extract(blocks[k], blocks[k])
         pivots = _ldl_pivots(sub)
         out[ax] = [der._c(pv) for pv in pivots]
     return out
@@ -234,6 +285,7 @@ class Certificate:
     gamma_words: str
     conditions_ok: bool
     der: Derivation = field(repr=False)
+    why: str = ""                      # "cannot certify, because ..." when conditions_ok is False
 
     def identity(self, i: int) -> sp.Expr:
         """The expression that must vanish identically for drone ``i`` (0-based)."""
@@ -241,6 +293,8 @@ class Certificate:
 
     def verify(self) -> tuple[bool, str]:
         """Re-check every drone's decomposition by exact expansion."""
+        if not self.drones or any(d["L"] is None for d in self.drones):
+            return False, self.why or "no decomposition"
         bad = [i + 1 for i, d in enumerate(self.drones) if sp.expand(d["identity"]) != 0]
         if bad:
             return False, f"decomposition does not expand to 0 for drone(s) {bad}"
@@ -250,7 +304,7 @@ class Certificate:
     def to_dict(self) -> dict:
         return {"protocol": self.protocol, "alpha": str(self.alpha), "alpha_float": float(self.alpha),
                 "alpha_max": self.alpha_max, "alpha_paper": self.alpha_paper, "gamma": self.gamma_words,
-                "conditions_ok": self.conditions_ok,
+                "conditions_ok": self.conditions_ok, **({"why": self.why} if self.why else {}),
                 "drones": [{"drone": k + 1, "pivots": [str(x) for x in d["D"]], "c": str(d["c"])}
                            for k, d in enumerate(self.drones)]}
 
@@ -259,27 +313,51 @@ def _rat(x: float) -> sp.Rational:
     return sp.Rational(Fraction(x).limit_denominator(10 ** 9))
 
 
-def certify(scenario, protocol: str = "SIDO", der: Derivation | None = None) -> Certificate:
-    """Largest alpha and an exact certificate for the scenario's gains and graph (exact Omega_id' mode)."""
-    cfg = scenario.protocol(protocol).with_(omega_dot="exact")
+def certify(scenario, protocol="SIDO", der: Derivation | None = None) -> Certificate:
+    """Largest alpha and an exact certificate for the scenario's gains and graph (exact Omega_id' mode).
+
+    ``protocol``: a protocol name of the scenario, a built-in one (``"SIDO+"``), or a
+    :class:`~symform.law.LawConfig`. With ``V = 1/2 z^T P z`` the certificate is
+    ``M(alpha) = -(Q + alpha/2 P + 1/2 (P B) K (P B)^T) = L D L^T, D >= 0`` (``P = I`` for the paper's V).
+    When the law's error dynamics are not affine or its V not quadratic, the certificate says so
+    (:attr:`Certificate.why`) and ``conditions_ok`` is False.
+    """
+    cfg = _config(scenario, protocol).with_(omega_dot="exact")
+    name = cfg.name
     der = der or derive(cfg)
     topo = scenario.topology
+    g0 = scenario.gains
+    alpha_paper = min(min(min(g.k_theta), min(g.k_omega) - 0.5, min(g.p_theta), min(g.p_omega) - 0.5) for g in g0)
+    words = ("gamma = sum_i (D~bar_i^2 + ||G_i||^2 Delta U-bar_i^2) / 2, with |D~_i| <= D~bar_i and "
+             "||Delta U_i|| <= Delta U-bar_i (the paper's gamma lacks the D~ term)")
+    if not der.certifiable:
+        return Certificate(name, sp.Integer(0), float("nan"), float(alpha_paper), [], words, False, der,
+                           why="cannot certify, because " + der.why)
     K = _young_weights(der)
+    P = der.P
     per = []
     lam = []
     for i in range(scenario.n):
         g, dr = scenario.gains[i], scenario.drones[i]
         vals = {"deg": topo.in_degree[i], "b": topo.pinning[i]}
-        for name in ("k_theta", "k_omega", "p_theta", "p_omega", "h1", "h2"):
+        for gname in ("k_theta", "k_omega", "p_theta", "p_omega", "h1", "h2"):
             for k, a in enumerate(AXES):
-                vals[f"{name}.{a}"] = getattr(g, name)[k]
+                vals[f"{gname}.{a}"] = getattr(g, gname)[k]
         for k, a in enumerate(AXES):
             vals[f"inertia.{a}"] = dr.inertia[k]
         subs = {der.params[lab]: _rat(float(v)) for lab, v in vals.items() if lab in der.params}
         Kn = sp.diag(*[kk.xreplace(subs) for kk in K])
-        M0 = (-(der.Q + der.B * Kn * der.B.T / 2)).xreplace(subs)
-        lam.append(min(np.linalg.eigvalsh(np.array(M0.evalf(), dtype=float))))
-        per.append((subs, Kn, M0))
+        PBn = der.PB.xreplace(subs)
+        M0 = (-(der.Q + PBn * Kn * PBn.T / 2)).xreplace(subs)
+        Pn = np.array(P.xreplace(subs).evalf(), dtype=float)
+        Mf = np.array(M0.evalf(), dtype=float)
+        if np.allclose(Pn, np.eye(len(der.z))):
+            lam.append(min(np.linalg.eigvalsh(Mf)))
+        else:      # largest alpha with M0 - alpha/2 P >= 0: generalised eigenvalues
+            Lc = np.linalg.cholesky(Pn)
+            Li = np.linalg.inv(Lc)
+            lam.append(min(np.linalg.eigvalsh(Li @ Mf @ Li.T)))
+        per.append((subs, Kn, M0, P.xreplace(subs)))
     alpha_max = 2 * min(lam)
     alpha = _rat(alpha_max * (1 - 1e-9)) if alpha_max > 0 else sp.Integer(0)
     if alpha_max > 0 and alpha > _rat(alpha_max):
@@ -288,8 +366,8 @@ def certify(scenario, protocol: str = "SIDO", der: Derivation | None = None) -> 
     ok_all = alpha_max > 0
     z = sp.Matrix(der.z)
     w = sp.Matrix(der.w)
-    for i, (subs, Kn, M0) in enumerate(per):
-        M = M0 - alpha / 2 * sp.eye(len(der.z))
+    for i, (subs, Kn, M0, Pq) in enumerate(per):
+        M = M0 - alpha / 2 * Pq
         fact = _ldl_exact(M) if ok_all else None
         if fact is None:
             ok_all = False
@@ -298,17 +376,30 @@ def certify(scenario, protocol: str = "SIDO", der: Derivation | None = None) -> 
         L, D = fact
         y = L.T * z
         sos = sum(D[j] * y[j] ** 2 for j in range(len(D)))
-        Btz = (der.B.xreplace(subs)).T * z
+        Btz = (der.PB.xreplace(subs)).T * z
         young = sum((Kn[m, m] * Btz[m] - w[m]) ** 2 / (2 * Kn[m, m]) for m in range(len(der.w)))
         slack = sum(w[m] ** 2 / (2 * Kn[m, m]) for m in range(len(der.w)))
-        V = sum(zz ** 2 for zz in der.z) / 2
+        V = (z.T * Pq * z)[0] / 2
         identity = der.vdot.xreplace(subs) + alpha * V - slack + sos + young
         drones.append({"subs": subs, "L": L, "D": D, "identity": identity, "c": topo.gain_sum[i]})
-    g0 = scenario.gains
-    alpha_paper = min(min(min(g.k_theta), min(g.k_omega) - 0.5, min(g.p_theta), min(g.p_omega) - 0.5) for g in g0)
-    words = ("gamma = sum_i (D~bar_i^2 + ||G_i||^2 Delta U-bar_i^2) / 2, with |D~_i| <= D~bar_i and "
-             "||Delta U_i|| <= Delta U-bar_i (the paper's gamma lacks the D~ term)")
-    return Certificate(protocol, alpha, float(alpha_max), float(alpha_paper), drones, words, ok_all, der)
+    why = "" if ok_all else ("cannot certify, because M(alpha) = -(Q + alpha/2 P + 1/2 (P B) K (P B)^T) is not "
+                             f"positive semidefinite for any alpha > 0 at this scenario's gains and graph "
+                             f"(2 lambda_min(M(0)) = {alpha_max:.6g})")
+    return Certificate(name, alpha, float(alpha_max), float(alpha_paper), drones, words, ok_all, der, why=why)
+
+
+def _config(scenario, protocol) -> LawConfig:
+    """A protocol of the scenario, a built-in one, or a LawConfig given as such."""
+    if isinstance(protocol, LawConfig):
+        return protocol
+    from ..law import LAWS, PROTOCOLS
+
+    if protocol in [c.name for c in scenario.protocols]:
+        return scenario.protocol(protocol)
+    builtin = dict(PROTOCOLS, **LAWS)
+    if protocol in builtin:
+        return builtin[protocol]
+    return scenario.protocol(protocol)      # the scenario's error, naming what it has
 
 
 def vdot_along(formation):
