@@ -50,7 +50,7 @@ from typing import Any, Callable, Union
 
 import casadi as ca
 
-from .errors import ParameterError, ProblemList
+from .errors import ExpressionError, ParameterError, ProblemList
 from .expr import Expr, parse
 
 __all__ = ["LawDefinitionError", "Signals", "Auxiliary", "Observer", "PaperObserver", "LawDefinition",
@@ -169,7 +169,7 @@ def _states(states, part: str, allowed: tuple) -> tuple:
         seen.add(name)
         try:
             rate = term(st[1], f"{part}.{name}", SIGNAL_STAGES["rates"] + names)
-        except ParameterError as exc:
+        except (ParameterError, ExpressionError) as exc:
             p.add(f"states[{k}] ({name})", "a valid rate", str(exc))
             continue
         out.append((name, rate, st[2] if len(st) > 2 else f"{part} state {name}", st[3] if len(st) > 3 else ""))
@@ -265,7 +265,7 @@ class LawDefinition:
             try:
                 object.__setattr__(self, part, term(getattr(self, part), part,
                                                     SIGNAL_STAGES[part] + aux_names + obs_names))
-            except ParameterError as exc:
+            except (ParameterError, ExpressionError) as exc:
                 p.add(part, "a callable or an expression over the signals of its stage", str(exc))
         if self.auxiliary is not None and not isinstance(self.auxiliary, Auxiliary):
             p.add("auxiliary", "an Auxiliary or None", type(self.auxiliary).__name__)
@@ -302,7 +302,7 @@ def from_table(name: str, spec: dict, bases: dict) -> LawDefinition:
     ``[...auxiliary]`` maps state names to rates (``{}`` or ``antisat = false``: none);
     ``observer = "paper" | "none"`` or ``[...observer_states]`` (one named ``d_hat``).
     """
-    p = ProblemList(f"custom_protocols.{name}")
+    p = ProblemList("law table")
     base_name = spec.get("base", "SIDO")
     if base_name not in bases:
         p.add("base", "one of " + ", ".join(map(repr, bases)), base_name)
@@ -341,10 +341,7 @@ def from_table(name: str, spec: dict, bases: dict) -> LawDefinition:
             else:
                 changes[part] = spec[part]
     p.raise_if_any(LawDefinitionError)
-    try:
-        return d.with_(**changes)
-    except ParameterError as exc:
-        raise LawDefinitionError(f"custom_protocols.{name}: {exc}") from None
+    return d.with_(**changes)
 
 
 def to_table(d: LawDefinition, bases: dict) -> list | None:
