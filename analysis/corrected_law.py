@@ -43,13 +43,14 @@ def cross_term_claims(sc):
         vdot = st.present(st.ddt(e["V"]))
         cross = 2 * e["c"] * dot(e["e_omega"], v["xi_theta"])
         mode = f"{name}/exact"
-        out.append(Claim(f"Vdot_without_cross_term[{name}]", "V' = -K_theta|E~_theta|^2 - K_omega|E~_omega|^2 - "
+        tag = name.replace("+", "plus")            # claim names are CasADi function names
+        out.append(Claim(f"Vdot_without_cross_term_{tag}", "V' = -K_theta|E~_theta|^2 - K_omega|E~_omega|^2 - "
                          "P_theta|xi_theta|^2 - P_omega|xi_omega|^2 - E~_omega.D~ + xi_omega.G dU", "identity",
                          vdot, st.present(base), st.space, mode=mode, paper=False))
-        out.append(Claim(f"Vdot_with_2c_cross_term[{name}]", "the same + 2 c E~_omega.xi_theta", "identity",
+        out.append(Claim(f"Vdot_with_2c_cross_term_{tag}", "the same + 2 c E~_omega.xi_theta", "identity",
                          vdot, st.present(base + cross), st.space, mode=mode, paper=False))
         rhs = -v["k_omega"] * e["e_omega"] - v["dtilde"] - e["c"] * e["e_theta"]
-        out.append(Claim(f"E_omega_closed_loop[{name}]", "E~_omega' = -K_omega E~_omega - D~ - c E~_theta", "identity",
+        out.append(Claim(f"E_omega_closed_loop_{tag}", "E~_omega' = -K_omega E~_omega - D~ - c E~_theta", "identity",
                          st.present(st.ddt(e["e_omega"])), st.present(rhs), st.space, mode=mode, paper=False))
     return out
 
