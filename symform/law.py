@@ -35,7 +35,9 @@ from .layout import AXES, Block
 from .observer import DifferentiatorConfig
 
 __all__ = ["Gains", "PAPER_GAINS", "LawConfig", "PROTOCOLS", "OMEGA_DOT_MODES", "DroneLaw",
-           "SIDO_LAW", "IDO_LAW", "COM_LAW", "SIDO_PLUS_LAW", "PAPER_AUXILIARY", "LAWS",
+           "SIDO_LAW", "IDO_LAW", "COM_LAW", "SIDO_PLUS_LAW", "PAPER_AUXILIARY", "LAWS", "lyapunov_candidate",
+           "paper_e_theta", "paper_virtual_control", "paper_e_omega", "paper_control_law", "corrected_control_law",
+           "paper_xi_theta_rate", "paper_xi_omega_rate", "paper_lyapunov",
            "aux_dynamics", "neighbour_error", "virtual_control", "rate_error", "control_law",
            "z_omega_dynamics"]
 

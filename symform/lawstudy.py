@@ -15,7 +15,6 @@ The study of a law you defined (:mod:`symform.lawdef`) beside others, as one obj
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -27,7 +26,7 @@ from . import study
 from .fileio import write_text
 from .law import LAWS, PROTOCOLS, LawConfig
 
-__all__ = ["with_protocols", "derivation_rows", "costs", "simulate_laws", "c_check", "LawStudy", "write"]
+__all__ = ["with_protocols", "derivation_rows", "costs", "simulate_laws", "c_check", "LawStudy", "markdown", "write"]
 
 
 def with_protocols(scenario, names_or_configs) -> "object":
@@ -63,7 +62,7 @@ def derivation_rows(scenario, names, progress: Callable[[str], None] | None = No
         row = {"z": der.z_labels, "w": der.w_labels, "affine": der.identity_holds and der.free_of_state,
                "why": der.why}
         if der.certifiable:
-            per_axis = lambda ct: ct["terms"].count("roll") == 2 or ("roll" in ct["terms"] and "D~" in ct["terms"])  # noqa: E731
+            per_axis = lambda ct: ct["terms"].count("roll") == 2  # noqa: E731 - the roll axis (the others alike)
             row["remaining"] = [ct for ct in der.cross_terms() if not ct["cancels"] and per_axis(ct)]
             row["cancelling"] = [ct for ct in der.cross_terms() if ct["cancels"] and per_axis(ct)]
             row["conditions"] = {k: [sp.sstr(p) + " > 0" for p in v] for k, v in lyapunov.conditions(der).items()}
@@ -237,8 +236,3 @@ def write(st: LawStudy, out, title: str, intro: str = "") -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     return [write_text(out / "report.md", markdown(st, title, intro)),
             write_text(out / "results.json", json.dumps(st.to_dict(), indent=1, default=str) + "\n")]
-
-
-def timed(fn, *a, **kw):
-    t0 = time.perf_counter()
-    return fn(*a, **kw), time.perf_counter() - t0
