@@ -67,20 +67,30 @@ def findings(st) -> list[str]:
                    "P_omega > 1/2 (with K_theta, P_theta > 0), independent of the graph.")
 
     def cmp(runs, where):
-        if "SIDO" not in runs or "SIDO+" not in runs or "error" in runs["SIDO"] or "error" in runs["SIDO+"]:
+        s, p = runs.get("SIDO", {}), runs.get("SIDO+", {})
+        if "error" in s or "error" in p:
+            out.append(f"{where}: " + "; ".join(f"{k} {v['error'].split('. The run')[0]}" for k, v in runs.items()
+                                               if "error" in v)
+                       + ("; " + ", ".join(k for k, v in runs.items() if "error" not in v) + " ran to the end"
+                          if any("error" not in v for v in runs.values()) else ""))
             return
-        s, p = runs["SIDO"], runs["SIDO+"]
-        r = lambda k: p[k] / s[k] if s[k] else float("nan")  # noqa: E731
+        if not s or not p:
+            return
+        rel = lambda k: 100 * (p[k] / s[k] - 1) if s[k] else 0.0  # noqa: E731
         better = p["tracking_error_rms"] < s["tracking_error_rms"]
-        out.append(f"{where}: SIDO+ / SIDO tracking RMS x{r('tracking_error_rms'):.3g}, tracking max "
-                   f"x{r('tracking_error_max'):.3g}, consistency max x{r('consistency_error_max'):.3g}, RMS torque "
-                   f"x{r('torque_rms'):.3g}, peak |U| x{r('torque_peak_cmd'):.3g}, transient max "
-                   f"x{r('transient_max'):.3g}, saturation {p['saturation_pct']:.3g} % vs {s['saturation_pct']:.3g} % — "
-                   + ("SIDO+ tracks better here." if better else "SIDO+ does not track better here."))
+        out.append(f"{where}: SIDO+ against SIDO, relative difference: tracking RMS {rel('tracking_error_rms'):+.2g} %, "
+                   f"tracking max {rel('tracking_error_max'):+.2g} %, consistency max {rel('consistency_error_max'):+.2g} %, "
+                   f"RMS torque {rel('torque_rms'):+.2g} %, peak |U| {rel('torque_peak_cmd'):+.2g} %, transient max "
+                   f"{rel('transient_max'):+.2g} %, saturation {p['saturation_pct']:.3g} % vs {s['saturation_pct']:.3g} % "
+                   + ("(SIDO+ lower)." if better else "(SIDO+ not lower)."))
 
     cmp(st.paper_runs, "Paper scenario")
     for name, runs in st.fault_runs.items():
         cmp(runs, f"Fault {name}")
+    out.append("The corrected term changes the torque by 2 c xi_theta / g, and xi_theta is charged only while the "
+               "torque saturates (through G Delta U): where saturation is brief, as here, SIDO+ and SIDO fly almost "
+               "the same trajectories. What SIDO+ gains is the proof: V' has no cross term left, and its certificate "
+               "holds on gains where the paper's law has none (tests/test_corrected_law.py).")
     return out
 
 

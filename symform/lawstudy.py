@@ -101,10 +101,15 @@ def costs(result, transient: float = 1.0) -> dict:
 
 
 def simulate_laws(scenario, names, *, backend=None, progress=None) -> dict:
-    """Every protocol in ``names`` on ``scenario``: ``{name: {"metrics": ..., "costs": ...}}``."""
+    """Every protocol in ``names`` on ``scenario``: ``{name: row}`` with the worst-drone metrics and :func:`costs`.
+
+    A run that fails (:class:`~symform.errors.IntegrationError`: NaN, envelope) gets ``{"error": text}``;
+    the others go on.
+    """
+    failed = {}
     runs = study.run_protocols(scenario, protocols=list(names), backend=backend, workers=1,
-                               progress=progress)
-    out = {}
+                               progress=progress, on_error=lambda name, exc: failed.__setitem__(name, exc))
+    out = {name: {"error": f"{type(exc).__name__}: {exc}"} for name, exc in failed.items()}
     for name, run in runs.items():
         m = run.metrics
         out[name] = {
@@ -114,7 +119,7 @@ def simulate_laws(scenario, names, *, backend=None, progress=None) -> dict:
             "saturation_pct": max(d.saturation_violation_pct for d in m.drones),
             "window": list(m.window), **costs(run.result), "wall_time": run.result.meta.get("wall_time"),
         }
-    return out
+    return {name: out[name] for name in names if name in out}
 
 
 def c_check(scenario, name, horizon: float, build_dir) -> dict:
