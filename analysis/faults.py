@@ -22,13 +22,14 @@ QUICK_HORIZON = 0.5            # s
 
 def main(argv: list[str] | None = None) -> int:
     from symform import scenario
+    from symform.options import BACKENDS
     from symform.report import faults
 
     p = argparse.ArgumentParser(prog="analysis/faults.py", description=__doc__.splitlines()[0])
     p.add_argument("names", nargs="*", help="scenario names (file stems in analysis/faults/; default: all)")
     p.add_argument("--quick", action="store_true", help=f"{QUICK_HORIZON:g} s runs, fault times scaled")
     p.add_argument("--out", help="output folder (default: reports/faults, or a temporary folder with --quick)")
-    p.add_argument("--backend", choices=["auto", "native", "vm"], help="simulation backend (default: auto)")
+    p.add_argument("--backend", choices=BACKENDS.choices, help="simulation backend (default: auto)")
     p.add_argument("--sampled", choices=["auto", "c", "python", "none"],
                    help="also fly the generated controller under each fault: its C (c), its CasADi reference "
                         "(python), C when a compiler is there (auto, the default; --quick: python), or not (none)")

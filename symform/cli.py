@@ -23,6 +23,7 @@ from pathlib import Path
 
 from .errors import StabilityWarning, SymformError
 from .fileio import write_text
+from .options import OMEGA_DOT
 
 __all__ = ["main"]
 
@@ -123,7 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="simulate a scenario and save the traces")
     s.add_argument("--config", required=True, help="scenario TOML file (or a built-in name)")
     s.add_argument("--protocol", action="append", help="protocol to run (repeatable; default: all)")
-    s.add_argument("--omega-dot", choices=["exact", "estimated", "none"], help="override the Omega_id' mode")
+    s.add_argument("--omega-dot", choices=OMEGA_DOT.choices, help="override the Omega_id' mode")
     s.add_argument("--out", default="out", help="output directory (default: out)")
     s.add_argument("--csv", action="store_true", help="also write CSV")
     s.set_defaults(func=_cmd_simulate)

@@ -48,6 +48,7 @@ from .law import DroneLaw, Gains, LawConfig, SIGNALS
 from .layout import AXES, Block, FormationLayout
 from .model import Disturbance, DroneParams, Leader
 from .observer import DifferentiatorConfig
+from .options import OmegaDot
 
 __all__ = ["Formation", "SIGNAL_BLOCK", "SHARED_SIGNALS", "FAULT_SIGNAL_BLOCK"]
 
@@ -164,7 +165,7 @@ class Formation:
     def _loop_plan(self) -> tuple[int, float]:
         """Number of Jacobi sweeps for the neighbour-acceleration loop, and its contraction rate."""
         topo = self.topology
-        if self.config.omega_dot == "none" or not np.any(topo.adjacency > 0):
+        if not OmegaDot(self.config.omega_dot).couples or not np.any(topo.adjacency > 0):
             return 0, 0.0
         if topo.is_acyclic:
             return topo.longest_path, 0.0
@@ -222,12 +223,7 @@ class Formation:
         d = self.disturbance.function()(xs[st.slice("theta")], xs[st.slice("omega")], t)
         names = ["xdot", "accel", "f", "g"] + [f.name for f in law.signals]
         e = dict(zip(names, law.function(names)(xs, ca.vertcat(s_to, s_do), ld, p, d)))
-        if self.config.omega_dot == "exact":
-            tx = e["accel"]                                     # F + G sat(U) + D
-        elif self.config.omega_dot == "estimated":
-            tx = e["f"] + e["g"] * e["u_sat"] + e["d_hat"]      # F + G sat(U) + D^
-        else:
-            tx = ca.SX.zeros(3)
+        tx = OmegaDot(self.config.omega_dot).transmitted(e["accel"], e["f"], e["g"], e["u_sat"], e["d_hat"])
         e["track_err"] = xs[st.slice("theta")] - ld[law.LEADER.slice("theta0")]
         e["consistency"] = ca.SX.sym("consistency")
         sig = ca.vertcat(*[e[f.name] for f in SIGNAL_BLOCK])
@@ -422,7 +418,7 @@ class Formation:
         th0, dth0, ddth0 = self.leader.function()(t)
         leadn = ca.repmat(ca.vertcat(th0, dth0, ddth0), 1, n)
         q, g = law.u_affine.map(n)(X, ca.vertcat(S, zeros3), leadn, ca.DM(self.param_matrix))
-        if self.config.omega_dot == "exact":
+        if OmegaDot(self.config.omega_dot).true_disturbance:
             d_tx = self.disturbance.function().map(n)(theta, omega, ca.repmat(t, 1, n))
         elif self.config.observer:
             d_tx = X[rows("d_hat"), :]
@@ -450,7 +446,7 @@ class Formation:
         self.fault_param_rows = np.array([r for r in varying if r not in fixed], dtype=int)
         self._kernels = (fl.fault_kernel(self, False), fl.fault_kernel(self, True))
         # how the same-instant loop is solved without a delay (the continuous view uses it with one)
-        if self.config.omega_dot == "none" or not np.any(sch.union):
+        if not OmegaDot(self.config.omega_dot).couples or not np.any(sch.union):
             self._coupling, self.sweeps, self.contraction = "none", 0, 0.0
         elif sch.union_is_acyclic:
             self._fault_levels = _levels_of(sch.union)
@@ -606,7 +602,7 @@ class Formation:
         lo = ca.DM(self.param_matrix[pr.slice("u_lower"), :])
         hi = ca.DM(self.param_matrix[pr.slice("u_upper"), :])
         theta, omega = X[st.slice("theta"), :], X[st.slice("omega"), :]
-        if self.config.omega_dot == "exact":
+        if OmegaDot(self.config.omega_dot).true_disturbance:
             d = self.disturbance.function().map(n)(theta, omega, ca.repmat(t, 1, n))
             base = _coriolis_matrix(omega, J) + d
             G = ca.DM(1.0 / J) * sv["eff"]

@@ -11,7 +11,18 @@ import numpy as np
 
 
 class SymformError(Exception):
-    """Base class of every symform exception."""
+    """Base class of every symform exception.
+
+    ``problems`` lists what was wrong, one string per problem (``"field: expected ...,
+    received ..."``): the items of a :class:`ProblemList`, or the message itself for an error
+    raised alone. Code that gathers nested errors reads it; nothing parses the message.
+    """
+
+    def __init__(self, *args, problems=None):
+        super().__init__(*args)
+        if problems is None:
+            problems = [str(args[0])] if args else []
+        self.problems = list(problems)
 
 
 class GraphError(SymformError, ValueError):
@@ -40,8 +51,8 @@ class IntegrationError(SymformError, RuntimeError):
     ``result`` holds what was computed up to the failure, when anything was.
     """
 
-    def __init__(self, message: str, result=None):
-        super().__init__(message)
+    def __init__(self, message: str, result=None, problems=None):
+        super().__init__(message, problems=problems)
         self.result = result
 
 
@@ -171,4 +182,9 @@ class ProblemList:
         if self.items:
             n = len(self.items)
             lines = "\n".join(f"  - {m}" for m in self.items)
-            raise cls(f"invalid {self.what} ({n} problem{'s' if n != 1 else ''}):\n{lines}")
+            raise cls(f"invalid {self.what} ({n} problem{'s' if n != 1 else ''}):\n{lines}", problems=self.items)
+
+    def extend(self, exc: Exception, prefix: str = "") -> None:
+        """Add the problems of a caught error (:attr:`SymformError.problems`, or its message)."""
+        for m in getattr(exc, "problems", None) or [str(exc)]:
+            self.note(m if not prefix or m.startswith(prefix.rstrip(": ")) else prefix + m)

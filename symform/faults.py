@@ -80,6 +80,7 @@ import numpy as np
 
 from .errors import ProblemList, ScenarioError, Text
 from .layout import AXES, Block
+from .options import FAULT_KINDS, OmegaDot
 
 __all__ = ["KINDS", "LinkLoss", "Switch", "Delay", "ActuatorFault", "Noise", "Mode", "FaultSchedule",
            "UnreachableWarning", "parse", "check", "to_toml", "uniform", "gaussian", "noise_samples",
@@ -88,13 +89,7 @@ __all__ = ["KINDS", "LinkLoss", "Switch", "Delay", "ActuatorFault", "Noise", "Mo
            "describe_unreachable", "from_dicts"]
 
 #: The fault kinds of ``[[faults]]`` tables.
-KINDS = {
-    "link_loss": "a communication link lost on [start, end) (end optional: not restored)",
-    "switch": "the communication graph replaced by another edge list from time `at` on",
-    "delay": "a constant delay on the neighbours' data Theta_j, Omega_j, Omega_j' (leader undelayed)",
-    "actuator": "loss of effectiveness on one axis of one drone: applied torque = effectiveness * sat(U)",
-    "noise": "Gaussian measurement noise on each drone's attitude and rates (seeded)",
-}
+KINDS = FAULT_KINDS
 
 
 class UnreachableWarning(UserWarning):
@@ -384,7 +379,7 @@ def parse(entries, p: ProblemList, where: str = "faults", *, topology=None, hori
             continue
         kind = e.get("kind")
         if not isinstance(kind, str) or kind not in _CLASSES:
-            p.add(f"{w}.kind", "one of " + ", ".join(map(repr, KINDS)), kind)
+            p.add(f"{w}.kind", KINDS.expected(), kind)
             continue
         before = len(p.items)
         for key in e:
@@ -490,7 +485,7 @@ def _cross_check(every, topology, horizon, dt, method, p: ProblemList, where: st
                 try:
                     whole_steps(float(v), dt, f"{w}.{name}")
                 except ScenarioError as exc:
-                    p.note(str(exc))
+                    p.extend(exc)
         if isinstance(f, Delay) and _is_num(f.seconds) and math.isfinite(float(f.seconds)) and f.seconds > 0:
             if f.seconds >= horizon:
                 p.add(f"{w}.seconds", f"a delay shorter than the horizon ({horizon:g} s)", f.seconds)
@@ -498,7 +493,7 @@ def _cross_check(every, topology, horizon, dt, method, p: ProblemList, where: st
                 try:
                     whole_steps(float(f.seconds), dt, f"{w}.seconds")
                 except ScenarioError as exc:
-                    p.note(str(exc))
+                    p.extend(exc)
     for kind in ("delay", "noise"):
         if counts.get(kind, 0) > 1:
             p.note(f"{where}: expected at most one {kind} fault, received {counts[kind]}")
@@ -814,13 +809,7 @@ def fault_kernel(formation, signals: bool) -> ca.Function:
     xparts = st.split(e["xdot"])
     xparts["theta"], xparts["omega"] = omega, accel
     xdot = ca.vertcat(*[xparts[f.name] for f in st])
-    mode = formation.config.omega_dot
-    if mode == "exact":
-        tx = accel
-    elif mode == "estimated":
-        tx = e["f"] + e["g"] * e["u_sat"] + e["d_hat"]
-    else:
-        tx = ca.SX.zeros(3)
+    tx = OmegaDot(formation.config.omega_dot).transmitted(accel, e["f"], e["g"], e["u_sat"], e["d_hat"])
     e["track_err"] = theta - ld[law.LEADER.slice("theta0")]
     e["consistency"] = ca.SX.sym("consistency")
     e.update(u_applied=u_app, theta_meas=parts["theta"], omega_meas=parts["omega"],

@@ -27,21 +27,14 @@ from . import model, observer
 from .errors import ParameterError, ProblemList, real_array
 from .layout import AXES, Block
 from .observer import DifferentiatorConfig
+from .options import IDO_INPUTS, OBSERVER_INITS, OMEGA_DOT
 
 __all__ = ["Gains", "PAPER_GAINS", "LawConfig", "PROTOCOLS", "OMEGA_DOT_MODES", "DroneLaw",
            "aux_dynamics", "neighbour_error", "virtual_control", "rate_error", "control_law",
            "z_omega_dynamics"]
 
-#: How the neighbours' accelerations Omega_j' inside Omega_id' are obtained.
-OMEGA_DOT_MODES = {
-    "exact": "true Omega_j' = F_j + G_j sat(U_j) + D_j, as the paper's analysis assumes "
-             "(not locally available: it contains the neighbours' unknown disturbances)",
-    "estimated": "what a neighbour can transmit: F_j + G_j sat(U_j) + D^_j (its own estimate; "
-                 "D^_j = 0 without an observer)",
-    "none": "neighbour accelerations neglected (Omega_j' := 0)",
-}
-IDO_INPUTS = ("commanded", "applied")
-OBSERVER_INITS = ("consistent", "zero")
+#: How the neighbours' accelerations Omega_j' inside Omega_id' are obtained (the registry's set).
+OMEGA_DOT_MODES = OMEGA_DOT
 
 
 def _gain3(name, value, p: ProblemList) -> tuple:
@@ -128,12 +121,8 @@ class LawConfig:
 
     def __post_init__(self):
         p = ProblemList("law options")
-        if self.omega_dot not in OMEGA_DOT_MODES:
-            p.add("omega_dot", "one of " + ", ".join(map(repr, OMEGA_DOT_MODES)), self.omega_dot)
-        if self.ido_observer_input not in IDO_INPUTS:
-            p.add("ido_observer_input", "one of " + ", ".join(map(repr, IDO_INPUTS)), self.ido_observer_input)
-        if self.observer_init not in OBSERVER_INITS:
-            p.add("observer_init", "one of " + ", ".join(map(repr, OBSERVER_INITS)), self.observer_init)
+        for options in (OMEGA_DOT, IDO_INPUTS, OBSERVER_INITS):
+            options.check(getattr(self, options.option), p)
         for name in ("observer", "antisat"):
             if not isinstance(getattr(self, name), bool):
                 p.add(name, "true or false", getattr(self, name))

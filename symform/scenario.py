@@ -353,28 +353,14 @@ def _unknown(table: dict, allowed: set, where: str, p: ProblemList) -> None:
             p.add(f"{where}{k}", "one of the keys " + ", ".join(sorted(allowed)), f"unknown key {k!r}")
 
 
-_NESTED_HEADER = re.compile(r"^invalid .* \(\d+ problems?\):$")
-
-
 def _absorb(p: ProblemList, exc: Exception, prefix: str) -> None:
     """Add the problems of a nested validation error to ``p``, each named by its place in the file.
 
-    A :class:`~symform.errors.ProblemList` message (a header line, then ``  - item`` lines)
-    contributes one problem per item; any other message contributes itself. ``prefix``
-    (``"gains."``, ``"drones.3."``, ``"graph: "``) is put before items not already carrying it.
+    One problem per entry of the error's :attr:`~symform.errors.SymformError.problems` (its
+    message for any other exception); ``prefix`` (``"gains."``, ``"drones.3."``, ``"graph: "``)
+    is put before problems not already carrying it.
     """
-    lines = str(exc).splitlines()
-    items: list[str] = []
-    if len(lines) > 1 and _NESTED_HEADER.match(lines[0]):
-        for line in lines[1:]:
-            if line.startswith("  - "):
-                items.append(line[4:])
-            elif items:
-                items[-1] += "\n" + line
-    if not items:
-        items = [str(exc)]
-    for m in items:
-        p.note(m if m.startswith(prefix.rstrip(": ")) else prefix + m)
+    p.extend(exc, prefix)
 
 
 def _table(doc: dict, key: str, p: ProblemList) -> dict:

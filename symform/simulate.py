@@ -46,7 +46,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
-from . import __version__, native
+from . import __version__, native, options
 from .errors import IntegrationError, ParameterError, ProblemList, ResultFileError, SymformTypeError
 from .layout import AXES, FormationLayout
 from .metrics import AGG_BLOCK, accumulator, agg_block, initial_aggregate
@@ -54,11 +54,7 @@ from .metrics import AGG_BLOCK, accumulator, agg_block, initial_aggregate
 __all__ = ["METHODS", "BACKENDS", "simulate", "SimulationResult", "check_time_grid", "resolve_backend",
            "native_chunk", "native_loop", "NativeFallbackWarning", "Envelope"]
 
-METHODS = {
-    "rk4": "classical Runge-Kutta 4, fixed step (default; suited to the sliding-mode terms)",
-    "euler": "explicit Euler, fixed step",
-    "cvodes": "SUNDIALS CVODES, variable step (smooth right-hand sides only)",
-}
+METHODS = options.METHODS
 
 #: Expand the formation to a flat SX graph up to this many drones (faster in the CasADi VM);
 #: above it the per-drone kernel stays mapped (MX), which keeps the graph linear in N.
@@ -192,12 +188,11 @@ def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int
         raise SymformTypeError(f"formation: expected a symform.closedloop.Formation, received "
                                f"{type(formation).__name__}")
     p = ProblemList("simulation request")
-    if method not in METHODS:
-        p.add("method", "one of " + ", ".join(map(repr, METHODS)), method)
+    METHODS.check(method, p)
     try:
         n_steps = check_time_grid(dt, horizon, sample_every)
     except ParameterError as exc:
-        p.items += [line.strip()[2:] for line in str(exc).splitlines()[1:]]
+        p.extend(exc)
         n_steps = None
     if x0 is not None:
         arr, why = real_array(x0)
@@ -219,7 +214,7 @@ def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int
             try:
                 envelope = Envelope(**envelope)
             except ParameterError as exc:
-                p.items += [line.strip()[2:] for line in str(exc).splitlines()[1:]]
+                p.extend(exc)
                 envelope = None
         else:
             p.add("envelope", "an Envelope or a dict with keys theta and/or omega", envelope)
@@ -726,11 +721,7 @@ def _signals_function(formation, dt, sample_every, method, envelope) -> ca.Funct
 
 # ---------------------------------------------------------------------- backends
 #: Evaluation backends of the fixed-step methods.
-BACKENDS = {
-    "auto": "compiled when a C compiler is available, else CasADi's virtual machine (default)",
-    "native": "the chunk function generated to C, compiled with gcc -O3, cached on disk (symform.native)",
-    "vm": "CasADi's virtual machine",
-}
+BACKENDS = options.BACKENDS
 
 # CasADi's symbolic layer is not thread-safe: every build and every VM evaluation done for
 # a simulation holds this lock. Compiled runs (a ctypes call that releases the GIL) do not.
@@ -749,8 +740,10 @@ def resolve_backend(backend: str | None) -> str:
         where = "SYMFORM_BACKEND"
     else:
         where = "backend"
-    if backend not in BACKENDS:
-        raise ParameterError(f"{where}: expected one of {', '.join(map(repr, BACKENDS))}, received {backend!r}")
+    p = ProblemList("backend")
+    BACKENDS.check(backend, p, where)
+    if p:
+        raise ParameterError(p.items[0])
     return backend
 
 
