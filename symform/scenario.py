@@ -21,6 +21,7 @@ import numpy as np
 
 from . import faults as faults_mod
 from . import graph as graph_mod
+from . import run as run_mod
 from .closedloop import Formation
 from .errors import ProblemList, ScenarioError, SymformError, SymformTypeError, real_array
 from .graph import Topology
@@ -249,6 +250,20 @@ class Scenario:
             cfg = cfg.with_(**law_changes)
         return Formation(self.topology, self.drones, self.gains, self.leader, self.disturbance,
                          cfg, self.differentiator, faults=self.faults if with_faults else ())
+
+    def run(self, protocol: str, **overrides):
+        """Simulate ``protocol`` with this scenario's settings (:func:`symform.run.run`).
+
+        ``overrides`` replace ``[simulation]`` settings (``dt``, ``horizon``, ``sample_every``,
+        ``method``, ``envelope``) or law options (``omega_dot``...); also ``with_faults``,
+        ``theta0``, ``omega0``, ``backend``, ``meta``, ``progress``. Returns a
+        :class:`~symform.simulate.SimulationResult`.
+        """
+        return run_mod.run(self, protocol, **overrides)
+
+    def plan(self, protocol: str, **overrides) -> "run_mod.RunPlan":
+        """The run :meth:`run` would make, built but not started (:func:`symform.run.plan`)."""
+        return run_mod.plan(self, protocol, **overrides)
 
     def with_(self, **changes) -> "Scenario":
         """A copy with fields replaced (validated again)."""

@@ -52,7 +52,7 @@ from .layout import AXES, FormationLayout
 from .metrics import AGG_BLOCK, accumulator, agg_block, initial_aggregate
 
 __all__ = ["METHODS", "BACKENDS", "simulate", "SimulationResult", "check_time_grid", "resolve_backend",
-           "native_chunk", "native_loop", "NativeFallbackWarning", "Envelope"]
+           "native_chunk", "native_loop", "NativeFallbackWarning", "Envelope", "VM_LOCK"]
 
 METHODS = options.METHODS
 
@@ -668,11 +668,11 @@ def _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, back
         Ys = Y[:m]
         used = "native"
     else:
-        with _VM_LOCK:
+        with VM_LOCK:
             sim = _sim_function(formation, dt, sample_every, per, method, envelope)
         xs, sigs, aggs, ys = [], [], [], []
         for s in range(segs):
-            with _VM_LOCK:
+            with VM_LOCK:
                 Y, Sg, Ag = sim(y)
             Y, Sg, Ag = np.array(Y), np.array(Sg), np.array(Ag)
             xs.append(np.column_stack([y[:nx], Y[:nx, :-1]]))
@@ -698,7 +698,7 @@ def _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, back
             c = int(hit[0])
             rec = Ys[c, flag:flag + 4]
             stop = {"chunk": c, "time": float(rec[1]), "index": int(rec[2]), "value": float(rec[3])}
-    with _VM_LOCK:
+    with VM_LOCK:
         if ext:
             y_last = np.concatenate([X[-1], [m * sample_every], Ys[m - 1, nx + 1:] if m else y[nx + 1:]])
             sig_fn = _signals_function(formation, dt, sample_every, method, envelope)
@@ -725,7 +725,7 @@ BACKENDS = options.BACKENDS
 
 # CasADi's symbolic layer is not thread-safe: every build and every VM evaluation done for
 # a simulation holds this lock. Compiled runs (a ctypes call that releases the GIL) do not.
-_VM_LOCK = threading.RLock()
+VM_LOCK = threading.RLock()
 _WARNED: set = set()
 
 
@@ -765,7 +765,7 @@ def native_loop(formation, dt: float, sample_every: int, method: str, *, require
     With an ``envelope`` the loop also stops after the chunk in which the state left it.
     """
     key = ("native", float(dt), int(sample_every), method, _envelope_key(envelope))
-    with _VM_LOCK:
+    with VM_LOCK:
         cache = formation.__dict__.setdefault("_sim_cache", {})
         if key in cache:
             return cache[key]

@@ -17,7 +17,7 @@ import numpy as np
 
 from . import metrics as metrics_mod
 from .scenario import Scenario
-from .simulate import SimulationResult, native_loop, resolve_backend, simulate
+from .simulate import SimulationResult, resolve_backend
 
 __all__ = ["Run", "run_protocols", "RunsInterrupted", "STEP_TOLERANCES", "StepCheckRow", "step_check"]
 
@@ -70,7 +70,8 @@ def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float
     most one per protocol). The compiled path releases the GIL while it integrates, so the
     runs share the cores; with the VM backend (or ``workers=1``) they run one after the
     other. Results do not depend on it: each run is the same deterministic computation.
-    ``backend`` is passed to :func:`~symform.simulate.simulate`.
+    ``backend`` is passed to :func:`~symform.simulate.simulate`. Each run is
+    :meth:`Scenario.plan <symform.scenario.Scenario.plan>` (the one bridge from a scenario to a run).
 
     ``on_done(run)`` is called (in the calling thread) as each run finishes, so a caller can
     save it at once. ``on_error(name, exc)``: when given, a run that fails with
@@ -91,15 +92,11 @@ def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float
     names = list(protocols or [c.name for c in scenario.protocols])
     changes = {} if omega_dot is None else {"omega_dot": omega_dot}
     backend = resolve_backend(backend)
-    envelope = sim.envelope
     jobs = []
     for name in names:                      # symbolic builds: in this thread, one at a time
-        formation = scenario.formation(name, **changes)
-        x0 = formation.initial_state(scenario.theta0, scenario.omega0)
-        native_ok = sim.method != "cvodes" and backend != "vm" and (
-            native_loop(formation, step, every, sim.method, required=(backend == "native"),
-                        envelope=envelope) is not None)
-        jobs.append((name, formation, x0, native_ok))
+        plan = scenario.plan(name, dt=step, sample_every=every, backend=backend, **changes)
+        native_ok = sim.method != "cvodes" and backend != "vm" and plan.native_loop() is not None
+        jobs.append((name, plan, native_ok))
     if workers is None:
         workers = min(len(jobs), os.cpu_count() or 1)
     parallel = workers > 1 and len(jobs) > 1 and all(ok for *_, ok in jobs)
@@ -110,15 +107,13 @@ def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float
             raise _Cancelled()
 
     def one(job):
-        name, formation, x0, _ = job
-        mode = formation.config.omega_dot
+        name, plan, _ = job
+        mode = plan.formation.config.omega_dot
         t0 = time.perf_counter()
         if progress:
             progress(f"  {name:5s} Omega_id' {mode:9s} dt={step:g} s: {sim.steps * sim.dt / step:.0f} steps ...")
         try:
-            result = simulate(formation, x0, dt=step, horizon=sim.horizon, sample_every=every, method=sim.method,
-                              meta={"scenario": scenario.name}, backend=backend, progress=segment,
-                              envelope=envelope)
+            result = plan.run(progress=segment)
         except IntegrationError as exc:
             if on_error is None:
                 raise

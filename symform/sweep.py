@@ -30,7 +30,7 @@ from . import metrics as metrics_mod
 from . import scenario as scenario_mod
 from .errors import ParameterError
 from .layout import FormationLayout
-from .simulate import _VM_LOCK, check_time_grid, native_loop, resolve_backend, simulate
+from .simulate import VM_LOCK, check_time_grid, native_loop, resolve_backend
 
 __all__ = ["RunSpec", "MonteCarlo", "monte_carlo", "run_specs", "batch_map", "draw_initial_states"]
 
@@ -157,13 +157,10 @@ def _prepared(spec: RunSpec):
     key = hashlib.sha256((spec.toml + "\0" + spec.protocol + "\0" + repr(spec.law_changes)).encode()).hexdigest()
     with _BUILT_LOCK:
         if key not in _BUILT:
-            with _VM_LOCK:                          # CasADi's symbolic layer is not thread-safe
+            with VM_LOCK:                          # CasADi's symbolic layer is not thread-safe
                 sc = scenario_mod.loads(spec.toml, source="<monte carlo task>")
                 formation = sc.formation(spec.protocol, **dict(spec.law_changes))
-                backend = resolve_backend(spec.backend)
-                if backend != "vm" and sc.sim.method != "cvodes":
-                    native_loop(formation, sc.sim.dt, sc.sim.sample_every, sc.sim.method,
-                                required=(backend == "native"))
+                sc.plan(spec.protocol, formation=formation, backend=spec.backend).native_loop()
             _BUILT[key] = (sc, formation)
         return _BUILT[key]
 
@@ -171,12 +168,9 @@ def _prepared(spec: RunSpec):
 def run_spec(spec: RunSpec):
     """One run: build (or reuse) the closed loop, simulate, return its metrics."""
     sc, formation = _prepared(spec)
-    with _VM_LOCK:                                  # a VM evaluation of the right-hand side
-        x0 = formation.initial_state(spec.theta0, spec.omega0)
-    s = sc.sim
-    res = simulate(formation, x0, dt=s.dt, horizon=s.horizon, sample_every=s.sample_every, method=s.method,
-                   backend=spec.backend, meta={"scenario": sc.name})
-    return metrics_mod.compute(res, s.window_start, s.dtilde_threshold)
+    res = sc.plan(spec.protocol, formation=formation, theta0=spec.theta0, omega0=spec.omega0,
+                  backend=spec.backend).run()
+    return metrics_mod.compute(res, sc.sim.window_start, sc.sim.dtilde_threshold)
 
 
 def batch_map(formation, x0s, *, dt: float, horizon: float, sample_every: int = 10, method: str = "rk4",
@@ -194,7 +188,7 @@ def batch_map(formation, x0s, *, dt: float, horizon: float, sample_every: int = 
     """
     f, x0s, n_chunks = _batch_function(formation, x0s, dt, horizon, sample_every, method, workers)
     runs = x0s.shape[0]
-    with _VM_LOCK:
+    with VM_LOCK:
         Y0 = np.hstack([x0s, np.zeros((runs, 1))]).T
         Y, A = (np.array(v) for v in f(Y0))
     out = []
@@ -221,7 +215,7 @@ def _batch_function(formation, x0s, dt, horizon, sample_every, method, workers):
     loop = native_loop(formation, dt, sample_every, method, required=True)
     runs = x0s.shape[0]
     key = ("batch_map", float(dt), int(sample_every), method, n_chunks, runs, int(workers))
-    with _VM_LOCK:
+    with VM_LOCK:
         cache = formation.__dict__.setdefault("_sim_cache", {})
         if key not in cache:
             chunk = loop.function

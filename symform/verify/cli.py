@@ -21,7 +21,6 @@ def register(sub) -> None:
 def _cmd_verify(args) -> int:
     from .. import scenario as scn
     from ..errors import ParameterError
-    from ..simulate import simulate
     from . import audit as audit_mod
 
     if args.points < 1000:
@@ -30,9 +29,7 @@ def _cmd_verify(args) -> int:
     traj = None
     if not args.no_trajectory and "SIDO" in [c.name for c in sc.protocols]:
         print(f"simulating SIDO ({sc.sim.steps} steps) for the trajectory checks ...", flush=True)
-        f = sc.formation("SIDO", omega_dot="exact", with_faults=False)   # the audit concerns the fault-free loop
-        traj = simulate(f, f.initial_state(sc.theta0, sc.omega0), dt=sc.sim.dt, horizon=sc.sim.horizon,
-                        sample_every=sc.sim.sample_every)
+        traj = sc.run("SIDO", omega_dot="exact", with_faults=False)   # the audit concerns the fault-free loop
     a = audit_mod.run(sc, n=args.points, trajectory=traj, progress=lambda s: print(s, flush=True))
     out = Path(args.out) if args.out else Path("reports") / sc.name / "verification.json"
     a.write(out)
