@@ -45,12 +45,12 @@ import numpy as np
 from .errors import AlgebraicLoopError, ParameterError, ProblemList, Text, real_array
 from .graph import Topology
 from .law import DroneLaw, Gains, LawConfig, SIGNALS
-from .layout import AXES, Block, FormationLayout
+from .layout import AXES, Block, FormationLayout, nonzeros
 from .model import Disturbance, DroneParams, Leader
 from .observer import DifferentiatorConfig
 from .options import OmegaDot
 
-__all__ = ["Formation", "SIGNAL_BLOCK", "SHARED_SIGNALS", "FAULT_SIGNAL_BLOCK"]
+__all__ = ["Formation", "SIGNAL_BLOCK", "SHARED_SIGNALS", "FAULT_SIGNAL_BLOCK", "edge_consistency"]
 
 #: Per-drone output signals of the closed loop: the law's signals plus the two errors the
 #: paper's tables use.
@@ -619,11 +619,9 @@ class Formation:
         ``sqrt(sum_j abar_ij(t) |Theta_i - Theta_j|^2)``, true attitudes ``theta`` (3 x N); a lost
         link does not remove the disagreement across it from the metric. Returns shape (1, N).
         """
-        from .faults import _nz
-
         n = self.n
-        r, c = _nz(self.faults.union_intended)
-        return _edge_consistency(theta, r, c, n, w_int)
+        r, c = nonzeros(self.faults.union_intended)
+        return edge_consistency(theta, r, c, n, w_int)
 
     def _fault_rhs(self, signals: bool) -> ca.Function:
         """The continuous-time view ``(x, t) -> (xdot[, signals])`` of a formation with faults.
@@ -685,7 +683,7 @@ class Formation:
         """
         A = self.topology.adjacency
         ii, jj = np.nonzero(A)
-        return _edge_consistency(theta, ii, jj, self.n, A[ii, jj])
+        return edge_consistency(theta, ii, jj, self.n, A[ii, jj])
 
     # ------------------------------------------------------------------
     def initial_state(self, theta, omega, t0: float = 0.0) -> np.ndarray:
@@ -795,7 +793,7 @@ def _jacobi(q, g, base, G, lo, hi, WT, sweeps: int):
     return s_domega, ca.mmax(ca.fabs(q + g * s_domega - u))
 
 
-def _edge_consistency(theta, r, c, n: int, w):
+def edge_consistency(theta, r, c, n: int, w):
     """``sqrt(sum_e w_e |Theta_r(e) - Theta_c(e)|^2)`` summed into the receiving drone ``r(e)``, edge
     by edge (no cancellation). ``theta``: MX (3, N); ``w``: the edge weights, constants (NumPy,
     folded into the sparse sum) or an MX of E run-time weights. Returns MX (1, N), dense."""

@@ -7,6 +7,10 @@ problem before raising (see :class:`ProblemList`).
 """
 from __future__ import annotations
 
+import dataclasses
+import os
+import sys
+
 import numpy as np
 
 
@@ -188,3 +192,17 @@ class ProblemList:
         """Add the problems of a caught error (:attr:`SymformError.problems`, or its message)."""
         for m in getattr(exc, "problems", None) or [str(exc)]:
             self.note(m if not prefix or m.startswith(prefix.rstrip(": ")) else prefix + m)
+
+
+def outside_symform() -> int:
+    """The ``stacklevel`` of the first frame outside symform and :mod:`dataclasses`, for warnings.
+
+    Called by the function that calls :func:`warnings.warn`, so that the warning points at the
+    user's line whatever depth of symform lies between.
+    """
+    here = os.path.dirname(os.path.abspath(__file__)) + os.sep
+    skip = {"<string>", dataclasses.__file__}   # generated __init__, dataclasses.replace
+    frame, level = sys._getframe(1), 1          # level 1: the function that calls warnings.warn
+    while frame is not None and (frame.f_code.co_filename.startswith(here) or frame.f_code.co_filename in skip):
+        frame, level = frame.f_back, level + 1
+    return level

@@ -95,7 +95,7 @@ class Topology:
                 problems.add(f"a_{i + 1}{i + 1} (adjacency[{i}, {i}])",
                              "0 (no self-loops: a drone does not receive from itself)", A[i, i])
         if not problems:
-            unreachable = _unreachable_from_leader(A, b)
+            unreachable = unreachable_from_leader(A, b)
             if unreachable:
                 isolated = [i for i in unreachable if not np.any(A[i] > 0) and b[i] == 0]
                 msg = (f"Assumption 4 fails: the leader has no directed path to follower(s) "
@@ -258,7 +258,7 @@ class Topology:
         return hash((self.adjacency.tobytes(), self.pinning.tobytes()))
 
 
-def _unreachable_from_leader(A: np.ndarray, b: np.ndarray) -> list[int]:
+def unreachable_from_leader(A: np.ndarray, b: np.ndarray) -> list[int]:
     n = A.shape[0]
     seen = np.zeros(n, dtype=bool)
     queue = deque(int(i) for i in np.nonzero(b > 0)[0])

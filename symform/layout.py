@@ -17,7 +17,7 @@ import numpy as np
 
 from .errors import ParameterError, ProblemList, real_array
 
-__all__ = ["AXES", "Block", "FormationLayout"]
+__all__ = ["Segments", "nonzeros", "AXES", "Block", "FormationLayout"]
 
 #: Component names of every 3-vector of the paper (roll, pitch, yaw).
 AXES: tuple[str, str, str] = ("roll", "pitch", "yaw")
@@ -265,6 +265,18 @@ class FormationLayout:
             out += [f"{f.name}.{c}" if c else f.name for c in f.components]
         return out
 
+    def locate(self, flat: int) -> tuple[int, str, str]:
+        """``(drone, field, component)`` of a per-drone flat index (drone 1-based), e.g. ``(2, "omega", "roll")``."""
+        drone, k = divmod(int(flat), self.block.size)
+        if not 0 <= drone < self.n:
+            raise IndexError(f"flat index: expected one of the {self.n} drone blocks (0 to "
+                             f"{self.block.size * self.n - 1}), received {flat}")
+        for f in self.block.fields:
+            o = self.block.slice(f.name).start
+            if o <= k < o + f.size:
+                return drone + 1, f.name, f.components[k - o]
+        raise AssertionError("unreachable: the fields cover the block")  # pragma: no cover
+
     def label_index(self, label: str) -> int:
         """Inverse of :meth:`labels`."""
         try:
@@ -310,3 +322,53 @@ class FormationLayout:
 
     def __repr__(self) -> str:
         return f"FormationLayout(n={self.n}, block={self.block!r}, shared={self.shared!r})"
+
+
+def nonzeros(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column indices of ``mask``'s nonzeros in CasADi's column-major order.
+
+    The order in which a sparse CasADi matrix of that sparsity stores its nonzeros: vectors
+    of per-edge values (time-varying weights) are laid out in it.
+    """
+    r, c = np.nonzero(mask)
+    order = np.lexsort((r, c))
+    return r[order], c[order]
+
+
+class Segments:
+    """Named consecutive pieces of one flat vector, sizes >= 0 (a piece may be empty).
+
+    The carried vectors of the simulator (``z = [x; agg; k; mem]``) are laid out by one of
+    these, so that no offset is computed by hand.
+
+    Parameters
+    ----------
+    parts : iterable of (name, size)
+
+    Examples
+    --------
+    >>> z = Segments([("x", 4), ("k", 1), ("mem", 0)])
+    >>> z.slice("k"), z.size
+    (slice(4, 5, None), 5)
+    """
+
+    def __init__(self, parts: Iterable[tuple[str, int]]):
+        self._slices: dict[str, slice] = {}
+        o = 0
+        for name, size in parts:
+            if name in self._slices or int(size) < 0:
+                raise ParameterError(f"segments: expected distinct names and sizes >= 0, received {name!r} ({size})")
+            self._slices[name] = slice(o, o + int(size))
+            o += int(size)
+        self.size = o
+
+    def slice(self, name: str) -> slice:
+        return self._slices[name]
+
+    def length(self, name: str) -> int:
+        s = self._slices[name]
+        return s.stop - s.start
+
+    def split(self, vec) -> dict:
+        """``{name: vec[slice]}`` (numpy or CasADi; a one-entry piece stays a vector)."""
+        return {name: vec[s] for name, s in self._slices.items()}

@@ -48,8 +48,8 @@ import numpy as np
 
 from . import __version__, native, options
 from .errors import IntegrationError, ParameterError, ProblemList, ResultFileError, SymformTypeError
-from .layout import AXES, FormationLayout
-from .metrics import AGG_BLOCK, accumulator, agg_block, initial_aggregate
+from .layout import AXES, Block, FormationLayout, Segments
+from .metrics import accumulator, agg_block, initial_aggregate
 
 __all__ = ["METHODS", "BACKENDS", "simulate", "SimulationResult", "check_time_grid", "resolve_backend",
            "native_chunk", "native_loop", "NativeFallbackWarning", "Envelope", "VM_LOCK"]
@@ -333,154 +333,115 @@ def _stage_kernels(formation, dt: float, method: str) -> list[ca.Function]:
     return out
 
 
-def _step_function(formation, dt: float, method: str, with_signals: bool = False,
-                   expand: bool | None = None) -> ca.Function:
-    """One step ``z -> z_next`` (and ``signals`` at the step's start when ``with_signals``).
+def _formation_step(formation, x, k, dt: float, method: str, H=None, delayed=None):
+    """``(x_next, signals, hold, newest)`` of one step of the formation (MX), stages fused in.
 
-    ``z = [x; agg; k]``: the state, the chunk's running aggregate and the integer step count
-    ``k`` (time is ``k * dt``, never accumulated: TRAPS.md). The first stage gives the
-    signals the metrics need. A :class:`~symform.closedloop.Formation` is stepped with the
-    stage arithmetic fused into its per-drone kernels (:func:`_stage_kernels`); any other
-    object with ``rhs(x, t) -> (xdot, signals)`` is stepped through ``rhs``.
+    Without faults the stages are coupled by :meth:`~symform.closedloop.Formation.couple`, their
+    results kept split by level between stages (no formation-wide copies) and gathered once;
+    ``hold`` and ``newest`` are ``None``. With faults by
+    :meth:`~symform.closedloop.Formation.fault_couple`: the fault quantities of step ``k``
+    (weights, effectiveness, noise, hold, delayed data) are computed once at the step's start
+    and held over its stages (:mod:`symform.faults`); ``H`` (3 x N) are the held attitudes
+    carried from the last step, ``delayed`` (9 x N or ``None``) the delay line's oldest slot,
+    ``newest`` this step's slot, ``[Theta_m; Omega_m; tx]`` at the step's start.
     """
-    nx = formation.layout.size
-    nagg = AGG_BLOCK.size * formation.n
-    z = ca.MX.sym("z", nx + nagg + 1)                 # [x; agg; k]
-    x, agg, k = z[:nx], z[nx:nx + nagg], z[nx + nagg]
+    n, st = formation.n, formation.law.state
     t = k * dt
-    if hasattr(formation, "couple"):
-        x_next, sig = _fused_step(formation, x, t, dt, method)
+    X = ca.reshape(x, st.size, n)
+    theta = X[st.slice("theta"), :]
+    hold = newest = None
+    if formation.faults is None:
+        X0, gather = formation.to_blocks(X), formation.from_blocks
+        first = [formation.consistency(theta)]
+
+        def couple(kernel, Xs, tt, extra):
+            return formation.couple(kernel, Xs, tt, extra, blocks=True)
     else:
-        k1, sig = formation.rhs(x, t)
-        fx = lambda xx, tt: formation.rhs(xx, tt)[0]  # noqa: E731
-        if method == "rk4":
-            k2 = fx(x + (dt / 2) * k1, t + dt / 2)
-            k3 = fx(x + (dt / 2) * k2, t + dt / 2)
-            k4 = fx(x + dt * k3, t + dt)
-            x_next = x + (dt / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
-        else:
-            x_next = x + dt * k1
-    agg_next = accumulator(formation)(agg, sig, t)
-    outs, names = [ca.vertcat(x_next, agg_next, k + 1)], ["z_next"]
-    if with_signals:
-        outs, names = outs + [sig], names + ["signals"]
-    step = ca.Function("step_sig" if with_signals else "step", [z], outs, ["z"], names)
-    if formation.n <= EXPAND_UP_TO if expand is None else expand:
-        # flat SX, common subexpressions merged (the RK stages share the leader's terms)
-        step = step.expand(step.name(), {"cse": True})
-    return step
+        from .faults import step_noise, step_values
 
+        sv = step_values(formation.faults, k, dt)
+        Z = step_noise(formation.faults, k, n)
+        omega = X[st.slice("omega"), :]
+        theta_m = theta if Z is None else theta + Z[:3, :]
+        omega_m = omega if Z is None else omega + Z[3:, :]
+        hold = ca.if_else(ca.repmat(sv["iso_prev"], 3, 1), H, theta_m)      # frozen from the first isolated step
+        X0, gather = X, (lambda M: M)                                        # noqa: E731
+        first = [formation.fault_consistency(theta, sv["w_int"])]
 
-def _fused_step(formation, x, t, dt, method):
-    """``(x_next, signals)`` of one step, stages coupled by :meth:`Formation.couple`.
-
-    Stage results stay split by level between stages (no formation-wide copies); the new
-    state and the signals are gathered once.
-    """
-    n = formation.n
-    X = ca.reshape(x, formation.layout.block.size, n)
-    Xb = formation.to_blocks(X)
+        def couple(kernel, Xs, tt, extra):
+            return formation.fault_couple(kernel, Xs, tt, sv, Z, hold, delayed, extra)
     stages = _stage_kernels(formation, dt, method)
-    tab = _TABLEAU[method]
-    theta = X[formation.law.state.slice("theta"), :]
-    Xs, K, sig = Xb, None, None
-    for i, (c, _) in enumerate(tab):
-        extra = [formation.consistency(theta)] if i == 0 else [Xb, K]
-        outs = formation.couple(stages[i], Xs, t + c * dt if c else t, extra, blocks=True)
+    Xs, K = X0, None
+    for i, (c, _) in enumerate(_TABLEAU[method]):
+        outs = couple(stages[i], Xs, t + c * dt if c else t, first if i == 0 else [X0, K])
         Xs, K = outs[0], outs[2]
         if i == 0:
             th0, dth0, _ = formation.leader.function()(t)
-            sig = ca.vertcat(ca.reshape(formation.from_blocks(outs[3]), -1, 1), th0, dth0, outs[-1])
-    return ca.reshape(formation.from_blocks(Xs), -1, 1), sig
+            sig = ca.vertcat(ca.reshape(gather(outs[3]), -1, 1), th0, dth0, outs[-1])
+            if hold is not None:
+                newest = ca.reshape(ca.vertcat(theta_m, omega_m, outs[1]), -1, 1)
+    return ca.reshape(gather(Xs), -1, 1), sig, (None if hold is None else ca.reshape(hold, -1, 1)), newest
+
+
+#: ``[Theta; Omega]`` of one drone: the entries an :class:`Envelope` bounds (flat codes drone-major).
+ENVELOPE_BLOCK = Block([("theta", 3, "attitude", "rad"), ("omega", 3, "rates", "rad/s")])
 
 
 class _Memory:
-    """The state a run carries between steps besides ``x`` and ``k`` (faults, envelope): ``mem``.
+    """What a run carries between steps besides ``x`` and ``k`` (faults, envelope): ``mem``.
 
     ``buf``: the delay line, ``d`` slots of every drone's ``[Theta_m; Omega_m; tx]`` (9 N each),
     newest first; ``hold``: the held attitudes (3 N); ``env``: the envelope record
     ``[left, t, index, value]`` (``left`` 0/1; ``t`` the first time outside, ``index`` the
-    flat entry of ``[Theta; Omega]`` (drone-major), ``value`` its value; -1 before).
-    Offsets are relative to the start of ``mem``.
+    flat entry of :data:`ENVELOPE_BLOCK` per drone, ``value`` its value; -1 before). Each may be
+    empty: without faults and envelope ``mem`` is. ``z`` (a step's carried vector,
+    ``[x; agg; k; mem]``) and ``y`` (a chunk's, ``[x; k; mem]``) are laid out by :attr:`z` and :attr:`y`.
     """
 
     def __init__(self, formation, dt: float, envelope):
         n = formation.n
         faults = formation.faults
         self.kd = faults.delay.steps(dt) if faults is not None and faults.delay is not None else 0
-        nb, nh = 9 * n * self.kd, (3 * n if faults is not None else 0)
-        ne = 4 if envelope is not None else 0
-        self.buf, self.hold, self.env = slice(0, nb), slice(nb, nb + nh), slice(nb + nh, nb + nh + ne)
-        self.size = nb + nh + ne
+        self.layout = Segments([("buf", 9 * n * self.kd), ("hold", 3 * n if faults is not None else 0),
+                                ("env", 4 if envelope is not None else 0)])
+        self.buf, self.hold, self.env = (self.layout.slice(k) for k in ("buf", "hold", "env"))
+        self.size = self.layout.size
+        nx = formation.layout.size
+        self.nagg = agg_block(formation.signal_layout.block).size * n
+        self.z = Segments([("x", nx), ("agg", self.nagg), ("k", 1), ("mem", self.size)])
+        self.y = Segments([("x", nx), ("k", 1), ("mem", self.size)])
+        self.flag = self.y.slice("mem").start + self.env.start if envelope is not None else None
 
     def initial(self, formation, x0: np.ndarray) -> np.ndarray:
-        """``mem`` at the start: the delay line filled with the initial state at rest, no hold, no exit."""
+        """``y`` at the start: ``x0``, step 0, the delay line filled with the initial state at rest,
+        the hold at the initial attitude, no exit from the envelope."""
         st, n = formation.law.state, formation.n
         X = np.asarray(x0, dtype=float).reshape(n, st.size).T
         slot = np.vstack([X[st.slice("theta")], X[st.slice("omega")], np.zeros((3, n))]).T.ravel()
-        parts = [np.tile(slot, self.kd)]
-        if self.hold.stop > self.hold.start:
+        parts = [x0, [0.0], np.tile(slot, self.kd)]
+        if self.layout.length("hold"):
             parts.append(X[st.slice("theta")].T.ravel())
-        if self.env.stop > self.env.start:
+        if self.layout.length("env"):
             parts.append(np.array([0.0, -1.0, -1.0, 0.0]))
-        return np.concatenate(parts) if parts else np.zeros(0)
-
-
-def _extended(formation, envelope) -> bool:
-    """True when the run needs :class:`_Memory` (faults or an envelope): the extended step."""
-    return getattr(formation, "faults", None) is not None or envelope is not None
-
-
-def _fault_step(formation, x, k, t, dt, method, H, delayed):
-    """``(x_next, signals, hold, newest)`` of one step of a formation with faults.
-
-    ``H`` (3 x N) are the held attitudes carried from the last step, ``delayed`` (9 x N or
-    ``None``) the delay line's oldest slot. The fault quantities of step ``k`` (weights,
-    effectiveness, noise, hold, delayed data) are computed once at the step's start and held
-    over its stages (:mod:`symform.faults`). ``newest`` is this step's slot of the delay line,
-    ``[Theta_m; Omega_m; tx]`` at the step's start.
-    """
-    from .faults import step_noise, step_values
-
-    n, st = formation.n, formation.law.state
-    sch = formation.faults
-    X = ca.reshape(x, st.size, n)
-    sv = step_values(sch, k, dt)
-    Z = step_noise(sch, k, n)
-    theta, omega = X[st.slice("theta"), :], X[st.slice("omega"), :]
-    theta_m = theta if Z is None else theta + Z[:3, :]
-    omega_m = omega if Z is None else omega + Z[3:, :]
-    hold = ca.if_else(ca.repmat(sv["iso_prev"], 3, 1), H, theta_m)      # frozen from the first isolated step
-    stages = _stage_kernels(formation, dt, method)
-    tab = _TABLEAU[method]
-    Xs, K, sig, tx0 = X, None, None, None
-    for i, (c, _) in enumerate(tab):
-        extra = [formation.fault_consistency(theta, sv["w_int"])] if i == 0 else [X, K]
-        outs = formation.fault_couple(stages[i], Xs, t + c * dt if c else t, sv, Z, hold, delayed, extra)
-        Xs, K = outs[0], outs[2]
-        if i == 0:
-            tx0 = outs[1]
-            th0, dth0, _ = formation.leader.function()(t)
-            sig = ca.vertcat(ca.reshape(outs[3], -1, 1), th0, dth0, outs[-1])
-    newest = ca.reshape(ca.vertcat(theta_m, omega_m, tx0), -1, 1)
-    return ca.reshape(Xs, -1, 1), sig, ca.reshape(hold, -1, 1), newest
+        return np.concatenate(parts)
 
 
 def _envelope_update(formation, x_next, t_next, e, envelope):
     """The envelope record after a step: the first entry of ``[Theta; Omega]`` outside its bound."""
     n, st = formation.n, formation.law.state
     X = ca.reshape(x_next, st.size, n)
+    lay = FormationLayout(ENVELOPE_BLOCK, n)
     vals, bounds, codes = [], [], []
-    for name, bound, offset in (("theta", envelope.theta, 0), ("omega", envelope.omega, 3)):
+    for name, bound in (("theta", envelope.theta), ("omega", envelope.omega)):
         if bound is None:
             continue
         vals.append(ca.reshape(X[st.slice(name), :], -1, 1))               # drone-major: drone, axis
         bounds += [bound] * (3 * n)
-        codes += [6 * i + offset + a for i in range(n) for a in range(3)]
+        codes += lay.indices(name).ravel().tolist()
     v = ca.vertcat(*vals)
     out = ca.fabs(v) > ca.DM(bounds)
     code = ca.DM(codes)
-    big = float(6 * n + 1)
+    big = float(lay.size + 1)
     first = ca.mmin(ca.if_else(out, code, ca.DM.ones(len(codes)) * big))
     left = ca.mmax(out)
     value = ca.sum1(ca.if_else(code == first, v, ca.DM.zeros(len(codes))))
@@ -491,48 +452,44 @@ def _envelope_update(formation, x_next, t_next, e, envelope):
                       ca.if_else(was, e[3], ca.if_else(left, value, 0.0)))
 
 
-def _step_function_ext(formation, dt: float, method: str, with_signals: bool, expand, envelope) -> ca.Function:
-    """:func:`_step_function` with :class:`_Memory`: ``z = [x; agg; k; mem] -> z_next``.
+def _step_function(formation, dt: float, method: str, with_signals: bool, expand, envelope) -> ca.Function:
+    """One step ``z -> z_next`` (and ``signals`` at the step's start when ``with_signals``).
 
-    The step's arithmetic is one *core* function (expanded to flat SX like the fault-free
-    step); the delay line's shift by one slot stays outside it, a block copy in the MX graph
-    (one loop in the generated C rather than 9 N d assignments, which gcc compiles slowly).
+    ``z = [x; agg; k; mem]`` (:class:`_Memory`): the state, the chunk's running aggregate, the
+    integer step count ``k`` (time is ``k * dt``, never accumulated: TRAPS.md) and the carried
+    memory. The step's arithmetic is one *core* function; expanded to flat SX (common
+    subexpressions merged: the RK stages share the leader's terms) up to :data:`EXPAND_UP_TO`
+    drones. With a delay line its shift by one slot stays outside the core, a block copy in the
+    MX graph (one loop in the generated C rather than 9 N d assignments, which gcc compiles
+    slowly); with an empty ``mem`` the whole step is expanded.
     """
-    from .metrics import agg_block
-
     n = formation.n
-    nx = formation.layout.size
-    nagg = agg_block(formation.signal_layout.block).size * n
     mem = _Memory(formation, dt, envelope)
     faulty = formation.faults is not None
-    x, agg, k = ca.MX.sym("x", nx), ca.MX.sym("agg", nagg), ca.MX.sym("k")
+    x, agg, k = ca.MX.sym("x", formation.layout.size), ca.MX.sym("agg", mem.nagg), ca.MX.sym("k")
     H = ca.MX.sym("hold", 3, n) if faulty else None
     e = ca.MX.sym("env", 4) if envelope is not None else None
     delayed = ca.MX.sym("delayed", 9, n) if mem.kd else None
-    t = k * dt
-    if faulty:
-        x_next, sig, hold, newest = _fault_step(formation, x, k, t, dt, method, H, delayed)
-    else:
-        x_next, sig = _fused_step(formation, x, t, dt, method)
-        hold = newest = None
+    x_next, sig, hold, newest = _formation_step(formation, x, k, dt, method, H, delayed)
     core_in = [x, agg, k] + [v for v in (H, e, delayed) if v is not None]
-    core_out = [x_next, accumulator(formation)(agg, sig, t)]
+    core_out = [x_next, accumulator(formation)(agg, sig, k * dt)]
     core_out += [hold] if faulty else []
-    core_out += [_envelope_update(formation, x_next, t + dt, e, envelope)] if envelope is not None else []
+    core_out += [_envelope_update(formation, x_next, k * dt + dt, e, envelope)] if envelope is not None else []
     core_out += [newest] if mem.kd else []
     core_out += [sig] if with_signals else []
     core = ca.Function("step_core" + ("_sig" if with_signals else ""), core_in, core_out)
-    if formation.n <= EXPAND_UP_TO if expand is None else expand:
-        # flat SX, common subexpressions merged (the RK stages share the leader's terms)
+    flat = formation.n <= EXPAND_UP_TO if expand is None else expand
+    if flat and mem.size:
         core = core.expand(core.name(), {"cse": True})
-    z = ca.MX.sym("z", nx + nagg + 1 + mem.size)
-    zx, zagg, zk, m = z[:nx], z[nx:nx + nagg], z[nx + nagg], z[nx + nagg + 1:]
-    buf = m[mem.buf]
-    args = [zx, zagg, zk]
+    z = ca.MX.sym("z", mem.z.size)
+    Zs = mem.z.split(z)
+    m = mem.layout.split(Zs["mem"])
+    args = [Zs["x"], Zs["agg"], Zs["k"]]
     if faulty:
-        args.append(ca.reshape(m[mem.hold], 3, n))
+        args.append(ca.reshape(m["hold"], 3, n))
     if envelope is not None:
-        args.append(m[mem.env])
+        args.append(m["env"])
+    buf = m["buf"]
     if mem.kd:
         args.append(ca.reshape(buf[buf.numel() - 9 * n:], 9, n))
     res = list(core(*args))
@@ -544,74 +501,50 @@ def _step_function_ext(formation, dt: float, method: str, with_signals: bool, ex
         parts["env"] = res.pop(0)
     if mem.kd:
         parts["buf"] = ca.vertcat(res.pop(0), buf[:buf.numel() - 9 * n])      # newest slot first
-    sig_out = res.pop(0) if with_signals else None
-    m_next = ca.vertcat(*[parts[name] for name in ("buf", "hold", "env") if name in parts])
-    outs, names = [ca.vertcat(x_n, agg_n, zk + 1, m_next)], ["z_next"]
+    m_next = [parts[name] for name in ("buf", "hold", "env") if name in parts]
+    outs, names = [ca.vertcat(x_n, agg_n, Zs["k"] + 1, *m_next)], ["z_next"]
     if with_signals:
-        outs, names = outs + [sig_out], names + ["signals"]
-    return ca.Function("step_sig" if with_signals else "step", [z], outs, ["z"], names)
+        outs, names = outs + [res.pop(0)], names + ["signals"]
+    step = ca.Function("step_sig" if with_signals else "step", [z], outs, ["z"], names)
+    if flat and not mem.size:
+        step = step.expand(step.name(), {"cse": True})
+    return step
 
 
 def _envelope_key(envelope):
     return None if envelope is None else (envelope.theta, envelope.omega)
 
 
-def _chunk_function_ext(formation, dt: float, sample_every: int, method: str, expand, envelope) -> ca.Function:
-    """:func:`_chunk_function` with :class:`_Memory`: ``y = [x; k; mem]``."""
-    from .metrics import agg_block
+def _chunk_function(formation, dt: float, sample_every: int, method: str, expand=None,
+                    envelope=None) -> ca.Function:
+    """One stored interval: ``y = [x; k; mem] -> (y_next, signals at its start, its aggregate)``.
 
-    expand = formation.n <= EXPAND_UP_TO if expand is None else bool(expand)
-    key = ("chunk_ext", float(dt), int(sample_every), method, expand, _envelope_key(envelope))
-    cache = formation.__dict__.setdefault("_sim_cache", {})
-    if key in cache:
-        return cache[key]
-    nx = formation.layout.size
-    block = agg_block(formation.signal_layout.block)
-    agg0 = ca.DM(initial_aggregate(formation.n, block))
-    nagg = agg0.numel()
-    mem = _Memory(formation, dt, envelope)
-    y = ca.MX.sym("y", nx + 1 + mem.size)                  # [x; k; mem]
-    x, k, m = y[:nx], y[nx], y[nx + 1:]
-    step = _step_function_ext(formation, dt, method, True, expand, envelope)
-    z, sig0 = step(ca.vertcat(x, agg0, k, m))
-    if sample_every > 1:
-        zz = ca.MX.sym("z", step.size1_in(0))
-        inner = ca.Function("step", [zz], [step(zz)[0]], ["z"], ["z_next"])
-        z = inner.fold(sample_every - 1)(z)
-    chunk = ca.Function("chunk", [y], [ca.vertcat(z[:nx], z[nx + nagg:]), ca.densify(sig0), z[nx:nx + nagg]],
-                        ["y"], ["y_next", "signals", "agg"])
-    cache[key] = chunk
-    cache[key + ("signals",)] = ca.Function("signals_at", [y], [ca.densify(step(ca.vertcat(x, agg0, k, m))[1])],
-                                            ["y"], ["signals"])
-    return chunk
-
-
-def _chunk_function(formation, dt: float, sample_every: int, method: str, expand: bool | None = None) -> ca.Function:
-    """One stored interval: ``y = [x; k] -> (y_next, signals at its start, its aggregate)``.
-
-    The first step also returns the signals of its start state (stored as the sample);
-    the remaining ``sample_every - 1`` steps are a ``fold`` of the plain step.
+    The first step also returns the signals of its start state (stored as the sample); the
+    remaining ``sample_every - 1`` steps are a ``fold`` of the same step, its signals dropped
+    (one copy of its code: half the C to compile). Cached on the formation, with the function
+    ``y -> signals`` of the last sample under the key ``+ ("signals",)``.
     """
     expand = formation.n <= EXPAND_UP_TO if expand is None else bool(expand)
-    key = ("chunk", float(dt), int(sample_every), method, expand)
+    key = ("chunk", float(dt), int(sample_every), method, expand, _envelope_key(envelope))
     cache = formation.__dict__.setdefault("_sim_cache", {})
     if key in cache:
         return cache[key]
-    nx = formation.layout.size
-    y = ca.MX.sym("y", nx + 1)                          # [x; k]
-    x, k = y[:nx], y[nx]
-    agg0 = ca.DM(initial_aggregate(formation.n))
-    nagg = agg0.numel()
-    step = _step_function(formation, dt, method, with_signals=True, expand=expand)
-    z, sig0 = step(ca.vertcat(x, agg0, k))
+    mem = _Memory(formation, dt, envelope)
+    agg0 = ca.DM(initial_aggregate(formation.n, agg_block(formation.signal_layout.block)))
+    y = ca.MX.sym("y", mem.y.size)
+    Y = mem.y.split(y)
+    step = _step_function(formation, dt, method, True, expand, envelope)
+    z0 = ca.vertcat(Y["x"], agg0, Y["k"], Y["mem"])
+    z, sig0 = step(z0)
     if sample_every > 1:
-        # the same step function, its signals dropped: one copy of its code (half the C to compile)
         zz = ca.MX.sym("z", step.size1_in(0))
         inner = ca.Function("step", [zz], [step(zz)[0]], ["z"], ["z_next"])
         z = inner.fold(sample_every - 1)(z)
-    chunk = ca.Function("chunk", [y], [ca.vertcat(z[:nx], z[nx + nagg]), ca.densify(sig0), z[nx:nx + nagg]],
+    Z = mem.z.split(z)
+    chunk = ca.Function("chunk", [y], [ca.vertcat(Z["x"], Z["k"], Z["mem"]), ca.densify(sig0), Z["agg"]],
                         ["y"], ["y_next", "signals", "agg"])
     cache[key] = chunk
+    cache[key + ("signals",)] = ca.Function("signals_at", [y], [ca.densify(step(z0)[1])], ["y"], ["signals"])
     return chunk
 
 
@@ -621,11 +554,7 @@ def _sim_function(formation, dt, sample_every, n_chunks, method, envelope=None) 
     cache = formation.__dict__.setdefault("_sim_cache", {})
     if key in cache:
         return cache[key]
-    if _extended(formation, envelope):
-        chunk = _chunk_function_ext(formation, dt, sample_every, method, None, envelope)
-    else:
-        chunk = _chunk_function(formation, dt, sample_every, method)
-    sim = chunk.mapaccum("sim", n_chunks)
+    sim = _chunk_function(formation, dt, sample_every, method, None, envelope).mapaccum("sim", n_chunks)
     cache[key] = sim
     return sim
 
@@ -638,18 +567,21 @@ def _segments(n_chunks: int, progress) -> int:
 
 def _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, backend="vm", envelope=None):
     loop = None
-    ext = _extended(formation, envelope)
     if backend != "vm":
         loop = native_loop(formation, dt, sample_every, method, required=(backend == "native"), envelope=envelope)
     segs = _segments(n_chunks, progress)
     per = n_chunks // segs
     nx = formation.layout.size
-    mem = _Memory(formation, dt, envelope) if ext else None
-    y = np.concatenate([x0, [0.0]] + ([mem.initial(formation, x0)] if ext else []))
-    flag = nx + 1 + mem.env.start if (ext and envelope is not None) else None
+    mem = _Memory(formation, dt, envelope)
+    y = mem.initial(formation, x0)
+    flag = mem.flag
 
     def left(rows) -> bool:
         return flag is not None and bool(np.any(rows[:, flag] != 0))
+
+    def report(s):
+        if progress is not None:
+            progress((s + 1) / segs, f"{(s + 1) * per * sample_every} / {n_chunks * sample_every} steps")
 
     if loop is not None:
         Y, S, A = (np.empty((n_chunks, k)) for k in loop.sizes)
@@ -658,37 +590,31 @@ def _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, back
             rows = slice(s * per, (s + 1) * per)
             done, _ = loop.run(y, per, [Y[rows], S[rows], A[rows]])
             m += done
-            if progress is not None:
-                progress((s + 1) / segs, f"{(s + 1) * per * sample_every} / {n_chunks * sample_every} steps")
+            report(s)
             y = Y[m - 1] if m else y
             if done < per or left(Y[m - 1:m] if m else Y[:0]):
                 break
         X = np.vstack([x0, Y[:m, :nx]])
-        S, A = S[:m], A[:m]
-        Ys = Y[:m]
+        S, A, Ys = S[:m], A[:m], Y[:m]
         used = "native"
     else:
         with VM_LOCK:
             sim = _sim_function(formation, dt, sample_every, per, method, envelope)
-        xs, sigs, aggs, ys = [], [], [], []
+        sigs, aggs, ys = [], [], []
         for s in range(segs):
             with VM_LOCK:
-                Y, Sg, Ag = sim(y)
-            Y, Sg, Ag = np.array(Y), np.array(Sg), np.array(Ag)
-            xs.append(np.column_stack([y[:nx], Y[:nx, :-1]]))
-            ys.append(Y)
+                Yk, Sg, Ag = (np.array(v) for v in sim(y))
+            ys.append(Yk)
             sigs.append(Sg)
             aggs.append(Ag)
-            y = Y[:, -1]
-            if progress is not None:
-                progress((s + 1) / segs, f"{(s + 1) * per * sample_every} / {n_chunks * sample_every} steps")
-            if not np.all(np.isfinite(y)) or left(Y.T[-1:]):
+            y = Yk[:, -1]
+            report(s)
+            if not np.all(np.isfinite(y)) or left(Yk.T[-1:]):
                 break
-        X = np.concatenate(xs, axis=1).T
-        X = np.vstack([X, y[:nx]])
+        Ys = np.concatenate(ys, axis=1).T
+        X = np.vstack([x0, Ys[:, :nx]])
         S = np.concatenate(sigs, axis=1).T
         A = np.concatenate(aggs, axis=1).T
-        Ys = np.concatenate(ys, axis=1).T
         m = A.shape[0]                               # chunks actually run
         used = "vm"
     stop = None
@@ -699,9 +625,12 @@ def _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, back
             rec = Ys[c, flag:flag + 4]
             stop = {"chunk": c, "time": float(rec[1]), "index": int(rec[2]), "value": float(rec[3])}
     with VM_LOCK:
-        if ext:
+        if mem.size:
             y_last = np.concatenate([X[-1], [m * sample_every], Ys[m - 1, nx + 1:] if m else y[nx + 1:]])
-            sig_fn = _signals_function(formation, dt, sample_every, method, envelope)
+            expand = formation.n <= EXPAND_UP_TO
+            _chunk_function(formation, dt, sample_every, method, expand, envelope)
+            sig_fn = formation._sim_cache[("chunk", float(dt), int(sample_every), method, expand,
+                                           _envelope_key(envelope), "signals")]
             sig_T = np.array(sig_fn(y_last)).ravel()
         else:
             sig_T = np.array(formation.rhs(X[-1], m * sample_every * dt)[1]).ravel()
@@ -709,14 +638,6 @@ def _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, back
     time = np.arange(m + 1) * (sample_every * dt)
     return {"time": time, "x": X, "signals": S, "agg": A, "steps": np.full(m, sample_every), "backend": used,
             "envelope_stop": stop}
-
-
-def _signals_function(formation, dt, sample_every, method, envelope) -> ca.Function:
-    """``y = [x; k; mem] -> signals`` of the extended chunk (the last sample's signals)."""
-    _chunk_function_ext(formation, dt, sample_every, method, None, envelope)
-    expand = formation.n <= EXPAND_UP_TO
-    return formation._sim_cache[("chunk_ext", float(dt), int(sample_every), method, expand,
-                                 _envelope_key(envelope), "signals")]
 
 
 # ---------------------------------------------------------------------- backends
@@ -749,10 +670,7 @@ def resolve_backend(backend: str | None) -> str:
 
 def native_chunk(formation, dt: float, sample_every: int, method: str, envelope=None) -> ca.Function:
     """The chunk function the compiled path compiles (flat up to :data:`NATIVE_EXPAND_UP_TO` drones)."""
-    expand = formation.n <= NATIVE_EXPAND_UP_TO
-    if _extended(formation, envelope):
-        return _chunk_function_ext(formation, dt, sample_every, method, expand, envelope)
-    return _chunk_function(formation, dt, sample_every, method, expand=expand)
+    return _chunk_function(formation, dt, sample_every, method, formation.n <= NATIVE_EXPAND_UP_TO, envelope)
 
 
 def native_loop(formation, dt: float, sample_every: int, method: str, *, required: bool = False,
@@ -769,9 +687,8 @@ def native_loop(formation, dt: float, sample_every: int, method: str, *, require
         cache = formation.__dict__.setdefault("_sim_cache", {})
         if key in cache:
             return cache[key]
-        stop = -1
-        if envelope is not None:
-            stop = formation.layout.size + 1 + _Memory(formation, dt, envelope).env.start
+        flag = _Memory(formation, dt, envelope).flag
+        stop = -1 if flag is None else flag
         try:
             loop = native.compile_loop(native_chunk(formation, dt, sample_every, method, envelope), stop=stop)
         except native.NativeUnavailable as exc:
@@ -814,14 +731,6 @@ def _run_cvodes(formation, x0, dt, horizon, sample_every, n_chunks):
             "steps": np.ones(n_chunks, dtype=int)}
 
 
-def _entry_name(formation, flat: int) -> tuple[int, str]:
-    """Drone (1-based) and signal of a flat state index, e.g. ``(2, "omega.roll")``."""
-    size = formation.layout.block.size
-    drone, k = divmod(int(flat), size)
-    label = formation.law.state.labels()[k]
-    return drone + 1, label
-
-
 def _check_finite(result, formation) -> None:
     bad_rows = np.nonzero(~np.all(np.isfinite(result.x), axis=1))[0]
     if len(bad_rows) == 0:
@@ -830,7 +739,8 @@ def _check_finite(result, formation) -> None:
     labels = formation.layout.labels()
     where = np.nonzero(~np.isfinite(result.x[r]))[0]
     bad = [labels[k] for k in where[:5]]
-    drone, signal = _entry_name(formation, where[0])
+    drone, name, axis = formation.layout.locate(where[0])
+    signal = f"{name}.{axis}" if axis else name
     t_bad = result.time[r]
     t_ok = result.time[r - 1] if r > 0 else None
     raise IntegrationError(
@@ -866,20 +776,19 @@ def _check_stop(result, formation, stop, envelope) -> None:
                 if len(out):
                     i, a = out[0]
                     stop = {"chunk": r - 1, "time": float(result.time[r]), "value": float(v[i, a]),
-                            "index": 6 * int(i) + (0 if name == "theta" else 3) + int(a)}
+                            "index": FormationLayout(ENVELOPE_BLOCK, result.n).index(int(i) + 1, name, int(a))}
                     break
             if stop is not None:
                 break
     if stop is not None and (len(bad_rows) == 0 or stop["time"] < result.time[bad_rows[0]]):
-        drone, rest = divmod(stop["index"], 6)
-        name, unit, bound = (("theta", "rad", envelope.theta) if rest < 3 else ("omega", "rad/s", envelope.omega))
-        axis = AXES[rest % 3]
+        drone, name, axis = FormationLayout(ENVELOPE_BLOCK, formation.n).locate(stop["index"])
+        unit, bound = ENVELOPE_BLOCK.field(name).unit, getattr(envelope, name)
         keep = stop["chunk"] + 2                         # samples 0 .. the end of the chunk where it left
         if len(bad_rows):
             keep = min(keep, int(bad_rows[0]))           # never a non-finite sample in what is kept
         t_keep = float(result.time[min(keep, len(result.time)) - 1])
         raise IntegrationError(
-            f"the state left the envelope at t = {stop['time']:.6g} s: drone {drone + 1}, signal {name}.{axis} = "
+            f"the state left the envelope at t = {stop['time']:.6g} s: drone {drone}, signal {name}.{axis} = "
             f"{stop['value']:.6g} {unit} (envelope |{name}| <= {bound:g} {unit}). The run stopped; exc.result "
             f"holds the samples up to t = {t_keep:.6g} s.", result=result.truncated(keep))
     _check_finite(result, formation)

@@ -51,13 +51,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import sys
 import warnings
 
 import numpy as np
 
-from .errors import ParameterError, StabilityWarning
+from .errors import ParameterError, StabilityWarning, outside_symform
 from .layout import AXES
 
 __all__ = ["STABILITY_POLYNOMIALS", "REAL_AXIS_LIMIT", "error_matrix", "step_bound", "Mode", "StepLimit",
@@ -333,16 +331,6 @@ def scenario_step_limit(scenario) -> StepLimit | None:
                       horizon=scenario.sim.horizon)
 
 
-def _outside_symform() -> int:
-    """The ``stacklevel`` of the first frame outside symform and :mod:`dataclasses`, for warnings."""
-    here = os.path.dirname(os.path.abspath(__file__)) + os.sep
-    skip = {"<string>", dataclasses.__file__}   # generated __init__, dataclasses.replace
-    frame, level = sys._getframe(1), 1          # level 1: the function that calls warnings.warn
-    while frame is not None and (frame.f_code.co_filename.startswith(here) or frame.f_code.co_filename in skip):
-        frame, level = frame.f_back, level + 1
-    return level
-
-
 def check_scenario(scenario, *, stacklevel: int | None = None) -> StepLimit | None:
     """Warn (:class:`~symform.errors.StabilityWarning`) when the scenario's ``dt`` exceeds the limit.
 
@@ -360,6 +348,6 @@ def check_scenario(scenario, *, stacklevel: int | None = None) -> StepLimit | No
     lim = scenario_step_limit(scenario)
     if lim is not None and not lim.stable(scenario.sim.dt):
         warnings.warn(f"scenario {scenario.name!r}: " + lim.message(scenario.sim.dt, field="simulation.dt"),
-                      StabilityWarning, stacklevel=_outside_symform() if stacklevel is None else stacklevel + 1)
+                      StabilityWarning, stacklevel=outside_symform() if stacklevel is None else stacklevel + 1)
     return lim
 

@@ -41,7 +41,7 @@ import casadi as ca
 import numpy as np
 
 from .. import __version__, metrics as metrics_mod, model
-from ..closedloop import _edge_consistency
+from ..closedloop import edge_consistency
 from ..errors import ParameterError
 from ..simulate import SimulationResult
 from .discrete import ControllerInput, DiscreteController, Slot, spec_from_scenario
@@ -146,7 +146,7 @@ def _plant_period(formation, scenario, substeps: int, period: float, edges=None)
     if edges is not None:
         th_m, w_m = ca.MX.sym("theta", 3, n), ca.MX.sym("w", W.numel())
         cons_fn = ca.Function("sil_consistency", [th_m, w_m],
-                              [_edge_consistency(th_m, edges[0], edges[1], n, w_m)]).expand()
+                              [edge_consistency(th_m, edges[0], edges[1], n, w_m)]).expand()
 
     x, agg = X, A
     for j in range(substeps):
@@ -422,7 +422,8 @@ class _FaultsAtSamples:
         self.union = topo.adjacency > 0
         if not scenario.faults:
             return
-        from ..faults import FaultSchedule, _nz, noise_samples
+        from ..faults import FaultSchedule, noise_samples
+        from ..layout import nonzeros
 
         sch = self.schedule = FaultSchedule(scenario.faults, topo)
         self.union = sch.union
@@ -438,7 +439,7 @@ class _FaultsAtSamples:
         self._starts = np.array(starts)
         if sch.delay is not None:
             self.delay_periods = whole(sch.delay.seconds, "delay")
-        self.edges = _nz(sch.union_intended)
+        self.edges = nonzeros(sch.union_intended)
         self._noise = None
         if sch.noise is not None:
             self._noise = noise_samples(sch.noise, np.arange(periods + 1) * substeps, topo.n)
