@@ -37,12 +37,12 @@ that an integrator's stages pass them along without formation-wide copies
 """
 from __future__ import annotations
 
-import math
-
 import casadi as ca
 import numpy as np
 
-from .errors import AlgebraicLoopError, ParameterError, ProblemList, Text, real_array
+from .coupling import (LevelBlocks, LevelPlan, columns, dense_times_sparse, edge_consistency, jacobi_plan,
+                       jacobi_sweeps, levels_of, sparse_constant)
+from .errors import ParameterError, ProblemList, Text, real_array
 from .graph import Topology
 from .law import DroneLaw, Gains, LawConfig, SIGNALS
 from .layout import AXES, Block, FormationLayout, nonzeros
@@ -73,8 +73,6 @@ SHARED_SIGNALS = Block([
 #: Per-drone signals of a formation with faults: :data:`SIGNAL_BLOCK` and :data:`symform.faults.FAULT_SIGNALS`.
 FAULT_SIGNAL_BLOCK = _fault_signal_block()
 
-FIXED_POINT_TOL = 1e-15
-MAX_SWEEPS = 2000
 
 
 class Formation:
@@ -153,7 +151,7 @@ class Formation:
         else:
             self.loop_method = "jacobi"
         self._kernels = self._drone_functions()
-        self._plan = _LevelPlan(self)
+        self._plan = LevelPlan(self)
         self.rhs = self._build_rhs(signals=True)
         self.rhs_xdot = self._build_rhs(signals=False)
 
@@ -169,28 +167,9 @@ class Formation:
             return 0, 0.0
         if topo.is_acyclic:
             return topo.longest_path, 0.0
-        # |g_ik| a_ij |G_jk| per axis k; g = dU/ds_domega from the law itself.
-        P = self.param_matrix
-        g = np.abs(np.array(self.law.u_affine.map(self.n)(
-            np.zeros((self.layout.block.size, self.n)), np.zeros((9, self.n)),
-            np.zeros((9, self.n)), P)[1]))
-        J = P[self.law.params.slice("inertia"), :]
-        r = 0.0
-        for k in range(3):
-            M = g[k][:, None] * topo.adjacency * (1.0 / J[k])[None, :]
-            r = max(r, float(np.max(np.abs(np.linalg.eigvals(M)))))
-        if r >= 1.0 - 1e-12:
-            raise AlgebraicLoopError(
-                f"the neighbour-acceleration coupling U = q + g A (F + D + G sat(U)) around the cycle "
-                f"{' → '.join(map(str, topo.cycle()))} is not a contraction (spectral radius {r:.4g} >= 1), "
-                f"so Omega_id' cannot be formed from the same-instant accelerations in mode "
-                f"{self.config.omega_dot!r}; use omega_dot = 'none', or a graph without this cycle")
-        sweeps = int(math.ceil(math.log(FIXED_POINT_TOL) / math.log(max(r, 1e-300)))) + 2
-        if sweeps > MAX_SWEEPS:
-            raise AlgebraicLoopError(
-                f"the neighbour-acceleration loop on cycle {' → '.join(map(str, topo.cycle()))} contracts "
-                f"too slowly (spectral radius {r:.6f}: {sweeps} sweeps needed, at most {MAX_SWEEPS} allowed)")
-        return sweeps, r
+        where = "around the cycle " + " → ".join(map(str, topo.cycle()))
+        return jacobi_plan(self.law, [(self.param_matrix, topo.adjacency, np.ones((self.n, 3)))],
+                           self.config.omega_dot, where)
 
     def _drone_functions(self):
         """Per-drone SX functions ``(x, s_to, s_domega, leader, p, t) -> ...`` for the mapped formation.
@@ -233,18 +212,6 @@ class Formation:
         full = ca.Function("drone_full", ins + [e["consistency"]], [e["xdot"], tx, sig],
                            names_in + ["consistency"], ["xdot", "tx", "signals"], opts)
         return light, full
-
-    def _levels(self) -> list[np.ndarray]:
-        """Drones grouped by depth in the follower graph (acyclic graphs), or one group."""
-        topo = self.topology
-        if self.sweeps == 0:
-            return [np.arange(self.n)]
-        level = np.zeros(self.n, dtype=int)
-        for i in topo.topological_order:
-            nb = topo.in_neighbours(i)
-            if nb:
-                level[i] = 1 + max(level[j] for j in nb)
-        return [np.nonzero(level == k)[0] for k in range(level.max() + 1)]
 
     def drone_kernel(self, signals: bool = False) -> ca.Function:
         """The per-drone SX kernel that :meth:`couple` maps over the drones.
@@ -303,7 +270,7 @@ class Formation:
             TO = ca.horzcat(*[B[th.start:om.stop, :] for B in Xb])
         else:                                                # pragma: no cover - layout keeps them adjacent
             TO = ca.horzcat(*[ca.vertcat(B[th, :], B[om, :]) for B in Xb])
-        S = _dense_times_sparse(TO, plan.A.T)                # [s_theta; s_omega], 6 x N, level order
+        S = dense_times_sparse(TO, plan.A.T)                # [s_theta; s_omega], 6 x N, level order
         th0, dth0, ddth0 = self.leader.function()(t)
         lead = ca.vertcat(th0, dth0, ddth0)
         kern, hoist = self._hoisted(kernel)
@@ -318,9 +285,12 @@ class Formation:
             return f(Xb[k], Sk, s_do, lead, ca.DM(plan.P[:, a:b]), t, *shared, *[e[k] for e in extra_b])
 
         if self.loop_method == "jacobi":
-            outs = self._jacobi(Xb[0], S, t, lambda s_do: mapped(0, s_do))
-            residual = outs.pop()
-            parts = [outs]
+            X0 = Xb[0]
+            q, g = self.law.u_affine.map(self.n)(X0, ca.vertcat(S, ca.MX.zeros(3, self.n)),
+                                                 ca.repmat(lead, 1, self.n), ca.DM(self.param_matrix))
+            s_do, residual = self._jacobi(q, g, X0, X0[self.law.state.slice("omega"), :], t,
+                                          sparse_constant(self.topology.adjacency.T))
+            parts = [list(mapped(0, s_do))]
         else:
             residual = ca.MX(0)
             parts, txs = [], []
@@ -328,7 +298,7 @@ class Formation:
                 m = plan.offsets[k + 1] - plan.offsets[k]
                 s_domega = ca.MX(ca.DM.zeros(3, m))
                 for j, sub in plan.blocks[k]:
-                    s_domega = _dense_times_sparse(txs[j], sub.T, s_domega)
+                    s_domega = dense_times_sparse(txs[j], sub.T, s_domega)
                 outs = mapped(k, s_domega)
                 parts.append(outs)
                 txs.append(outs[1])
@@ -377,7 +347,7 @@ class Formation:
             return LevelBlocks([M])
         out = []
         for idx in plan.levels:
-            cols = _columns(idx, self.n)
+            cols = columns(idx, self.n)
             out.append(M if cols is None else M[:, cols])
         return LevelBlocks(out)
 
@@ -405,29 +375,27 @@ class Formation:
         sig = ca.vertcat(ca.reshape(sig, -1, 1), th0, dth0, residual)
         return ca.Function("formation_rhs", [x, t], [ca.reshape(xdot, -1, 1), sig], ["x", "t"], ["xdot", "signals"])
 
-    def _jacobi(self, X, S, t, mapped):
-        """Graphs with cycles: Jacobi sweeps on ``U = q + g s_domega(U)`` (see module docstring)."""
-        law, n = self.law, self.n
-        rows = lambda name: law.state.slice(name)  # noqa: E731
-        theta, omega = X[rows("theta"), :], X[rows("omega"), :]
-        AT = _sparse(self.topology.adjacency.T)
-        pr = lambda name: self.param_matrix[law.params.slice(name), :]  # noqa: E731
-        G = ca.DM(1.0 / pr("inertia"))
-        lo, hi = ca.DM(pr("u_lower")), ca.DM(pr("u_upper"))
-        zeros3 = ca.MX.zeros(3, n)
-        th0, dth0, ddth0 = self.leader.function()(t)
-        leadn = ca.repmat(ca.vertcat(th0, dth0, ddth0), 1, n)
-        q, g = law.u_affine.map(n)(X, ca.vertcat(S, zeros3), leadn, ca.DM(self.param_matrix))
-        if OmegaDot(self.config.omega_dot).true_disturbance:
-            d_tx = self.disturbance.function().map(n)(theta, omega, ca.repmat(t, 1, n))
-        elif self.config.observer:
-            d_tx = X[rows("d_hat"), :]
-        else:
-            d_tx = zeros3
-        base = _coriolis_matrix(omega, pr("inertia")) + d_tx
-        s_domega, residual = _jacobi(q, g, base, G, lo, hi, AT, self.sweeps)
-        outs = list(mapped(ca.densify(s_domega)))
-        return outs + [residual]
+    def _jacobi(self, q, g, X, omega_m, t, WT, eff=None):
+        """Graphs with cycles: Jacobi sweeps on ``U = q + g s_domega(U)`` (module docstring).
+
+        ``q``, ``g`` the law's affine form at the measured state, ``X`` the true states, ``omega_m``
+        the measured rates, ``WT`` the transposed weights, ``eff`` (3 x N) the actuator
+        effectiveness the plant applies (faults). Returns ``(s_domega, residual)``.
+        """
+        n, st = self.n, self.law.state
+        pr = lambda name: self.param_matrix[self.law.params.slice(name), :]  # noqa: E731
+        J = pr("inertia")
+        theta, omega = X[st.slice("theta"), :], X[st.slice("omega"), :]
+        if OmegaDot(self.config.omega_dot).true_disturbance:      # what the neighbour's plant does
+            d = self.disturbance.function().map(n)(theta, omega, ca.repmat(t, 1, n))
+            base = _coriolis_matrix(omega, J) + d
+            G = ca.DM(1.0 / J) if eff is None else ca.DM(1.0 / J) * eff
+        else:                                                       # what it computes
+            d_hat = X[st.slice("d_hat"), :] if self.config.observer else ca.MX.zeros(3, n)
+            base = _coriolis_matrix(omega_m, J) + d_hat
+            G = ca.DM(1.0 / J)
+        s_domega, residual = jacobi_sweeps(q, g, base, G, ca.DM(pr("u_lower")), ca.DM(pr("u_upper")), WT, self.sweeps)
+        return ca.densify(s_domega), residual
 
 
     # ------------------------------------------------------------------ faults
@@ -449,11 +417,13 @@ class Formation:
         if not OmegaDot(self.config.omega_dot).couples or not np.any(sch.union):
             self._coupling, self.sweeps, self.contraction = "none", 0, 0.0
         elif sch.union_is_acyclic:
-            self._fault_levels = _levels_of(sch.union)
+            self._fault_levels = levels_of(sch.union)
             self._coupling, self.sweeps, self.contraction = "levels", len(self._fault_levels) - 1, 0.0
         else:
             self._coupling = "jacobi"
-            self.sweeps, self.contraction = self._fault_jacobi_plan()
+            self.sweeps, self.contraction = jacobi_plan(
+                self.law, [(self._mode_params(m), m.adjacency, m.effectiveness) for m in sch.modes],
+                self.config.omega_dot, "on the fault schedule's graphs")
         self.loop_method = "delayed" if (sch.delay is not None and self._coupling != "none") else self._coupling
         if self.loop_method == "delayed":
             self.sweeps = 0
@@ -470,29 +440,6 @@ class Formation:
         P[pr.slice("deg"), :] = mode.in_degree
         P[pr.slice("b"), :] = b
         return P
-
-    def _fault_jacobi_plan(self) -> tuple[int, float]:
-        """Jacobi sweeps on a cyclic union graph: the worst contraction rate over the schedule's modes."""
-        n, law = self.n, self.law
-        r = 0.0
-        for mode in self.faults.modes:
-            P = self._mode_params(mode)
-            g = np.abs(np.array(law.u_affine.map(n)(np.zeros((law.state.size, n)), np.zeros((9, n)),
-                                                    np.zeros((9, n)), P)[1]))
-            J = P[law.params.slice("inertia"), :]
-            for k in range(3):
-                M = g[k][:, None] * mode.adjacency * (mode.effectiveness[:, k] / J[k])[None, :]
-                r = max(r, float(np.max(np.abs(np.linalg.eigvals(M)))))
-        if r >= 1.0 - 1e-12:
-            raise AlgebraicLoopError(
-                f"the neighbour-acceleration coupling on the fault schedule's graphs is not a contraction "
-                f"(spectral radius {r:.4g} >= 1 in some mode), so Omega_id' cannot be formed from the same-instant "
-                f"accelerations in mode {self.config.omega_dot!r}; use omega_dot = 'none', or graphs without cycles")
-        sweeps = int(math.ceil(math.log(FIXED_POINT_TOL) / math.log(max(r, 1e-300)))) + 2
-        if sweeps > MAX_SWEEPS:
-            raise AlgebraicLoopError(f"the neighbour-acceleration loop of the fault schedule contracts too slowly "
-                                     f"(spectral radius {r:.6f}: {sweeps} sweeps needed, at most {MAX_SWEEPS})")
-        return sweeps, r
 
     def fault_couple(self, kernel: ca.Function, X, t, sv: dict, noise=None, hold=None, delayed=None,
                      extra=()) -> list:
@@ -598,20 +545,7 @@ class Formation:
         leadn = ca.repmat(lead, 1, n)
         lead_eff = ca.if_else(ca.repmat(iso, 9, 1), ca.vertcat(hold, ca.MX.zeros(6, n)), leadn)
         q, g = law.u_affine.map(n)(Xm, ca.vertcat(S, ca.MX.zeros(3, n)), lead_eff, P)
-        J = self.param_matrix[pr.slice("inertia"), :]
-        lo = ca.DM(self.param_matrix[pr.slice("u_lower"), :])
-        hi = ca.DM(self.param_matrix[pr.slice("u_upper"), :])
-        theta, omega = X[st.slice("theta"), :], X[st.slice("omega"), :]
-        if OmegaDot(self.config.omega_dot).true_disturbance:
-            d = self.disturbance.function().map(n)(theta, omega, ca.repmat(t, 1, n))
-            base = _coriolis_matrix(omega, J) + d
-            G = ca.DM(1.0 / J) * sv["eff"]
-        else:
-            d_hat = X[st.slice("d_hat"), :] if self.config.observer else ca.MX.zeros(3, n)
-            base = _coriolis_matrix(Xm[st.slice("omega"), :], J) + d_hat
-            G = ca.DM(1.0 / J)
-        s_domega, residual = _jacobi(q, g, base, G, lo, hi, WT, self.sweeps)
-        return ca.densify(s_domega), residual
+        return self._jacobi(q, g, X, Xm[st.slice("omega"), :], t, WT, sv["eff"])
 
     def fault_consistency(self, theta, w_int):
         """Consistency error on the *intended* graph (switches, no link losses) with weights ``w_int``.
@@ -732,105 +666,6 @@ def _coriolis_matrix(omega, inertia: np.ndarray):
     return f.map(omega.shape[1])(omega, ca.DM(inertia))
 
 
-class LevelBlocks(tuple):
-    """Per-drone matrices split by level (:meth:`Formation.couple`): one matrix per level,
-    columns in level order. A tuple, tagged so that ``couple`` knows not to split it again."""
-
-
-class _LevelPlan:
-    """The level structure :meth:`Formation.couple` evaluates in (computed once).
-
-    ``levels``: drone indices per level (one level without a loop, or with cycles: Jacobi);
-    ``order``: the drones in level order, ``inverse`` its inverse permutation, ``identity``
-    when level order is drone order; ``offsets``: where each level starts in level order;
-    ``A``: the adjacency in level order; ``P``: the varying parameter rows in level order;
-    ``blocks[k]``: ``(j, A[level k, level j])`` for the lower levels j that level k receives from.
-    """
-
-    def __init__(self, formation):
-        n = formation.n
-        if formation.loop_method == "levels":
-            self.levels = formation._levels()
-        else:
-            self.levels = [np.arange(n)]
-        self.nlevels = len(self.levels)
-        self.order = np.concatenate(self.levels)
-        self.identity = bool(np.array_equal(self.order, np.arange(n)))
-        self.inverse = np.argsort(self.order).tolist()
-        self.offsets = np.concatenate([[0], np.cumsum([len(i) for i in self.levels])]).astype(int).tolist()
-        A = formation.topology.adjacency
-        self.A = A[np.ix_(self.order, self.order)]
-        self.P = formation.param_matrix[formation.param_rows][:, self.order]
-        self.blocks = []
-        for k, idx in enumerate(self.levels):
-            row = []
-            for j in range(k):
-                sub = A[np.ix_(idx, self.levels[j])]
-                if np.any(sub):
-                    row.append((j, sub))
-            self.blocks.append(row)
-
-
-def _columns(idx: np.ndarray, n: int):
-    """``None`` when ``idx`` is every column in order, else a column selector (a slice if contiguous)."""
-    idx = np.asarray(idx)
-    if len(idx) == n and np.array_equal(idx, np.arange(n)):
-        return None
-    if np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
-        return slice(int(idx[0]), int(idx[0]) + len(idx))
-    return idx.tolist()
-
-
-def _jacobi(q, g, base, G, lo, hi, WT, sweeps: int):
-    """Contraction sweeps on the same-instant loop ``U = q + g * (sum_j a_ij Omega_j')``, with
-    ``Omega_j' = base_j + G_j sat(U_j)`` summed by ``WT`` (the transposed weights). Returns the
-    neighbour sum after ``sweeps`` sweeps and the loop's residual ``max |q + g s - U|``."""
-    u = q
-    for _ in range(sweeps):
-        s_domega = ca.mtimes(base + G * ca.fmin(ca.fmax(u, lo), hi), WT)
-        u = q + g * s_domega
-    s_domega = ca.mtimes(base + G * ca.fmin(ca.fmax(u, lo), hi), WT)
-    return s_domega, ca.mmax(ca.fabs(q + g * s_domega - u))
-
-
-def edge_consistency(theta, r, c, n: int, w):
-    """``sqrt(sum_e w_e |Theta_r(e) - Theta_c(e)|^2)`` summed into the receiving drone ``r(e)``, edge
-    by edge (no cancellation). ``theta``: MX (3, N); ``w``: the edge weights, constants (NumPy,
-    folded into the sparse sum) or an MX of E run-time weights. Returns MX (1, N), dense."""
-    e = len(r)
-    if e == 0:
-        return ca.MX(ca.DM.zeros(1, n))
-    inc = np.zeros((n, e))
-    inc[r, np.arange(e)] = 1.0
-    inc[c, np.arange(e)] = -1.0
-    diff = _dense_times_sparse(theta, inc)                 # 3 x E: Theta_i - Theta_j per edge
-    sq = ca.sum1(diff * diff)                              # 1 x E
-    tgt = np.zeros((e, n))
-    if isinstance(w, np.ndarray):
-        tgt[np.arange(e), r] = w
-    else:
-        tgt[np.arange(e), r] = 1.0
-        sq = sq * ca.reshape(w, 1, e)
-    return ca.sqrt(_dense_times_sparse(sq, tgt))
-
-
-def _dense_times_sparse(X, M: np.ndarray, Z=None):
-    """``Z + X M`` with ``X`` dense and ``M`` a sparse constant: a dense result, so that
-    CasADi uses its dense-times-sparse kernel (the generic sparse product is ~5x slower)."""
-    if Z is None:
-        Z = ca.MX(ca.DM.zeros(X.shape[0], M.shape[1]))
-    return ca.mac(ca.densify(X), _sparse(M), Z)
-
-
-def _sparse(M: np.ndarray) -> ca.DM:
-    """A CasADi sparse constant with the structural nonzeros of ``M``."""
-    r, c = np.nonzero(M)
-    order = np.lexsort((r, c))               # CasADi stores nonzeros column by column
-    r, c = r[order], c[order]
-    sp = ca.Sparsity.triplet(M.shape[0], M.shape[1], r.tolist(), c.tolist())
-    return ca.DM(sp, M[r, c].astype(float))
-
-
 def _per_drone(name, value, n, cls, problems: ProblemList):
     """One ``cls`` for every drone, or one each; problems are gathered, not raised."""
     if isinstance(value, cls):
@@ -866,19 +701,3 @@ def _schedule(faults, topology):
                              f"{type(faults).__name__}")
     faults = tuple(faults)
     return FaultSchedule(faults, topology) if faults else None
-
-
-def _levels_of(mask: np.ndarray) -> list[np.ndarray]:
-    """Drones grouped by depth in the acyclic graph ``mask`` (``mask[i, j]``: i receives from j)."""
-    n = mask.shape[0]
-    indeg = np.count_nonzero(mask, axis=1)
-    level = np.zeros(n, dtype=int)
-    ready = [i for i in range(n) if indeg[i] == 0]
-    while ready:
-        j = ready.pop()
-        for i in np.nonzero(mask[:, j])[0]:
-            level[i] = max(level[i], level[j] + 1)
-            indeg[i] -= 1
-            if indeg[i] == 0:
-                ready.append(int(i))
-    return [np.nonzero(level == k)[0] for k in range(level.max() + 1)]

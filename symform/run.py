@@ -40,18 +40,24 @@ class RunPlan:
     backend: str
     meta: dict = field(default_factory=dict)
 
+    def kwargs(self) -> dict:
+        """The keyword arguments of :func:`symform.simulate.simulate` after ``formation, x0``."""
+        return {"dt": self.dt, "horizon": self.horizon, "sample_every": self.sample_every, "method": self.method,
+                "meta": self.meta, "backend": self.backend, "envelope": self.envelope}
+
+    def loop_args(self) -> tuple:
+        """``(formation, dt, sample_every, method)``: the arguments of :func:`symform.simulate.native_loop`."""
+        return self.formation, self.dt, self.sample_every, self.method
+
     def native_loop(self):
         """Build (or fetch) the compiled loop now (``None`` when the VM will be used)."""
         if self.method == "cvodes" or self.backend == "vm":
             return None
-        return native_loop(self.formation, self.dt, self.sample_every, self.method,
-                           required=(self.backend == "native"), envelope=self.envelope)
+        return native_loop(*self.loop_args(), required=(self.backend == "native"), envelope=self.envelope)
 
     def run(self, progress: Callable[[float, str], None] | None = None) -> SimulationResult:
         """Simulate (:func:`symform.simulate.simulate`); ``progress`` as there."""
-        return simulate(self.formation, self.x0, dt=self.dt, horizon=self.horizon, sample_every=self.sample_every,
-                        method=self.method, progress=progress, meta=self.meta, backend=self.backend,
-                        envelope=self.envelope)
+        return simulate(self.formation, self.x0, progress=progress, **self.kwargs())
 
 
 def plan(scenario, protocol: str, *, with_faults: bool = True, formation=None, theta0=None, omega0=None,

@@ -11,17 +11,16 @@ TOML files are validated field by field; every problem is gathered before raisin
 from __future__ import annotations
 
 import math
-import re
 import sys
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from . import faults as faults_mod
 from . import graph as graph_mod
 from . import run as run_mod
+from .tomlwrite import dumps
 from .closedloop import Formation
 from .errors import ProblemList, ScenarioError, SymformError, SymformTypeError, real_array
 from .graph import Topology
@@ -478,10 +477,8 @@ def load(path: str | Path) -> Scenario:
     return loads(text, source=str(path))
 
 
-def _from_doc(doc: dict, source: str) -> Scenario:
-    base = paper()
-    p = ProblemList(f"scenario {source}")
-    _unknown(doc, _TOP, "", p)
+def _meta_from(doc: dict, source: str, p: ProblemList):
+    """Name, description and notes (top-level keys)."""
     name = doc.get("name", Path(source).stem if source != "<string>" else "custom")
     if not isinstance(name, str):
         p.add("name", "a string", name)
@@ -494,8 +491,11 @@ def _from_doc(doc: dict, source: str) -> Scenario:
     if not (isinstance(notes, list) and all(isinstance(s, str) for s in notes)):
         p.add("notes", "a list of strings", notes)
         notes = []
+    return name, description, notes
 
-    # graph
+
+def _graph_from(doc: dict, base: Scenario, p: ProblemList):
+    """``[graph]``: edges, or adjacency + pinning (default: the paper's graph)."""
     g = _table(doc, "graph", p)
     _unknown(g, _GRAPH, "graph.", p)
     topology = base.topology
@@ -529,9 +529,11 @@ def _from_doc(doc: dict, source: str) -> Scenario:
                   f"paper's {base.topology.n}-drone graph is used)", gn)
     except SymformError as exc:
         _absorb(p, exc, "graph: ")
-    n = topology.n
+    return topology
 
-    # drones: the shared [drone] and [gains] tables once, then each drone's overrides
+
+def _drones_from(doc: dict, n: int, p: ProblemList):
+    """``[drone]`` and ``[gains]`` for every drone, then each ``[drones.<i>]`` table's overrides."""
     dtab = _table(doc, "drone", p)
     _unknown(dtab, _DRONE, "drone.", p)
     gtab = _table(doc, "gains", p)
@@ -586,8 +588,11 @@ def _from_doc(doc: dict, source: str) -> Scenario:
                 _absorb(p, exc, f"drones.{i}.")
         drones.append(drone)
         gains.append(gain)
+    return drones, gains
 
-    # expressions
+
+def _expressions_from(doc: dict, base: Scenario, p: ProblemList):
+    """``[leader]`` and ``[disturbance]``: expression strings per axis."""
     leader, disturbance = base.leader, base.disturbance
     for key, cls, default in (("leader", Leader, base.leader), ("disturbance", Disturbance, base.disturbance)):
         t = _table(doc, key, p)
@@ -603,8 +608,11 @@ def _from_doc(doc: dict, source: str) -> Scenario:
             leader = obj
         else:
             disturbance = obj
+    return leader, disturbance
 
-    # differentiator, law
+
+def _options_from(doc: dict, base: Scenario, p: ProblemList):
+    """``[differentiator]`` and ``[law]``."""
     dfd = _table(doc, "differentiator", p)
     _unknown(dfd, _DIFF, "differentiator.", p)
     diff = base.differentiator
@@ -621,8 +629,11 @@ def _from_doc(doc: dict, source: str) -> Scenario:
         law = LawConfig(**{k: v for k, v in lt.items() if k in _LAW})
     except SymformError as exc:
         _absorb(p, exc, "law.")
+    return diff, law
 
-    # protocols
+
+def _protocols_from(doc: dict, law: LawConfig, p: ProblemList):
+    """``[custom_protocols]`` and ``protocols``, each with the shared law options."""
     custom = _table(doc, "custom_protocols", p)
     known = dict(PROTOCOLS)
     broken = set()  # custom protocols already reported: not "unknown" as well
@@ -649,8 +660,11 @@ def _from_doc(doc: dict, source: str) -> Scenario:
             p.add("protocols", "names among " + ", ".join(known), f"unknown protocol {s!r}")
         else:
             protocols.append(_protocol_with_law(known[s], law))
+    return protocols
 
-    # initial conditions
+
+def _initial_from(doc: dict, n: int, p: ProblemList):
+    """``[initial]``: attitudes and rates, each a number, 3 numbers or N rows of 3."""
     it = _table(doc, "initial", p)
     _unknown(it, _INITIAL, "initial.", p)
     init = {}
@@ -674,8 +688,11 @@ def _from_doc(doc: dict, source: str) -> Scenario:
             p.add(f"initial.{key}", "finite numbers", "non-finite at " + ", ".join(bad))
             arr = np.zeros((n, 3))
         init[key] = np.array(arr)
+    return init
 
-    # simulation
+
+def _simulation_from(doc: dict, base: Scenario, p: ProblemList):
+    """``[simulation]``, and whether its time grid is usable for the faults' checks."""
     st = _table(doc, "simulation", p)
     _unknown(st, _SIM, "simulation.", p)
     sim = base.sim
@@ -724,7 +741,23 @@ def _from_doc(doc: dict, source: str) -> Scenario:
             grid_ok = True
         except (SymformError, TypeError):
             pass
+    return sim, grid_ok
 
+
+def _from_doc(doc: dict, source: str) -> Scenario:
+    """A scenario from a parsed TOML document: every table checked, every problem gathered, then raised."""
+    base = paper()
+    p = ProblemList(f"scenario {source}")
+    _unknown(doc, _TOP, "", p)
+    name, description, notes = _meta_from(doc, source, p)
+    topology = _graph_from(doc, base, p)
+    n = topology.n
+    drones, gains = _drones_from(doc, n, p)
+    leader, disturbance = _expressions_from(doc, base, p)
+    diff, law = _options_from(doc, base, p)
+    protocols = _protocols_from(doc, law, p)
+    init = _initial_from(doc, n, p)
+    sim, grid_ok = _simulation_from(doc, base, p)
     # faults: table by table, and against the graph and the time grid, in one pass
     faults = faults_mod.parse(doc.get("faults", []), p, topology=topology,
                               horizon=sim.horizon if grid_ok else math.inf, dt=sim.dt if grid_ok else None,
@@ -738,119 +771,3 @@ def _from_doc(doc: dict, source: str) -> Scenario:
                         sim=sim, notes=tuple(notes), faults=faults)
     except SymformError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
-
-
-# ---------------------------------------------------------------------- TOML writing
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        v = float(v)
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        r = repr(v)
-        return r if any(c in r for c in ".e") else r + ".0"
-    if isinstance(v, str):
-        out = ['"']
-        for ch in v:
-            if ch in '"\\':
-                out.append("\\" + ch)
-            elif ord(ch) < 0x20 or ch == "\x7f":
-                out.append(f"\\u{ord(ch):04x}")
-            else:
-                out.append(ch)
-        out.append('"')
-        return "".join(out)
-    if isinstance(v, (list, tuple, np.ndarray)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
-def _toml_key(k: str) -> str:
-    """A TOML key: bare when it may be, quoted otherwise (``[custom_protocols."no aux"]``)."""
-    return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else _toml_value(k)
-
-
-def _compact(v):
-    """A 3-vector with equal entries as one number."""
-    arr = np.asarray(v, dtype=float)
-    if arr.ndim == 1 and arr.size == 3 and np.all(arr == arr[0]):
-        return float(arr[0])
-    return arr.tolist()
-
-
-def dumps(sc: Scenario) -> str:
-    """The scenario as TOML text that :func:`loads` reads back to an equal scenario."""
-    lines = [f"# symform scenario {sc.name!r}", f"name = {_toml_value(sc.name)}"]
-    if sc.description:
-        lines.append(f"description = {_toml_value(sc.description)}")
-    if sc.notes:
-        lines.append(f"notes = {_toml_value(list(sc.notes))}")
-    lines.append(f"protocols = {_toml_value([c.name for c in sc.protocols])}")
-
-    def table(title, items, comment=None):
-        lines.append("")
-        if comment:
-            lines.append(f"# {comment}")
-        lines.append(f"[{title}]")
-        for k, v in items:
-            lines.append(f"{k} = {_toml_value(v)}")
-
-    custom = [c for c in sc.protocols if c.name not in PROTOCOLS
-              or (PROTOCOLS[c.name].observer, PROTOCOLS[c.name].antisat) != (c.observer, c.antisat)]
-    topo = sc.topology
-    graph_items = [("name", topo.name)] if isinstance(topo.name, str) else []
-    graph_items += [("n", topo.n), ("edges", [[s, t, w] if w != 1.0 else [s, t] for s, t, w in topo.edges])]
-    table("graph", graph_items,
-          "edges: [source, target(, weight)]; information flows source -> target; the leader is 0")
-    d0, g0 = sc.drones[0], sc.gains[0]
-    table("drone", [("inertia", d0.inertia.tolist()), ("u_lower", d0.u_lower.tolist()),
-                    ("u_upper", d0.u_upper.tolist()), ("mass", d0.mass), ("arm", d0.arm)],
-          "N m s^2/rad, N m, kg, m")
-    table("gains", list(g0.to_dict().items()), "diagonal gains: one number for all axes, or [roll, pitch, yaw]")
-    for i in range(1, sc.n):
-        dd, gg = sc.drones[i], sc.gains[i]
-        items = []
-        for k in ("inertia", "u_lower", "u_upper"):
-            if not np.array_equal(getattr(dd, k), getattr(d0, k)):
-                items.append((k, getattr(dd, k).tolist()))
-        for k in ("mass", "arm"):
-            if getattr(dd, k) != getattr(d0, k):
-                items.append((k, getattr(dd, k)))
-        for k in Gains.NAMES:
-            if getattr(gg, k) != getattr(g0, k):
-                items.append((k, _compact(getattr(gg, k))))
-        if items:
-            table(f"drones.{i + 1}", items)
-    table("leader", list(sc.leader.to_dict().items()), "Theta_0(t), rad")
-    table("disturbance", list(sc.disturbance.to_dict().items()),
-          "D_i(phi, theta, psi, dphi, dtheta, dpsi, t), rad/s^2")
-    table("differentiator", list(sc.differentiator.to_dict().items()))
-    table("law", [("omega_dot", sc.law.omega_dot), ("ido_observer_input", sc.law.ido_observer_input),
-                  ("observer_init", sc.law.observer_init)])
-    for c in custom:
-        table(f"custom_protocols.{_toml_key(c.name)}", [("observer", c.observer), ("antisat", c.antisat)])
-
-    def init(v):
-        v = np.asarray(v)
-        return _compact(v[0]) if np.all(v == v[0]) else v.tolist()
-
-    table("initial", [("theta", init(sc.theta0)), ("omega", init(sc.omega0))], "rad, rad/s")
-    s = sc.sim
-    items = [("dt", s.dt), ("horizon", s.horizon), ("sample_every", s.sample_every), ("method", s.method)]
-    if s.window_start is not None:
-        items.append(("window_start", s.window_start))
-    items.append(("dtilde_threshold", s.dtilde_threshold))
-    table("simulation", items)
-    if s.envelope is not None:
-        env = ", ".join(f"{k} = {_toml_value(v)}" for k, v in s.envelope.to_dict().items())
-        lines.append(f"envelope = {{{env}}}")
-    if sc.faults:
-        lines.append("")
-        lines.append("# faults in flight (symform.faults): one [[faults]] table per fault")
-        lines += faults_mod.to_toml(sc.faults, _toml_value)[1:]
-    return "\n".join(lines) + "\n"

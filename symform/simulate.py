@@ -1,11 +1,9 @@
 """Simulation of a :class:`~symform.closedloop.Formation` with CasADi (the *how*).
 
-Fixed-step methods (``"rk4"``, default, and ``"euler"``) are built as one CasADi function
-for the whole run: one step (the formation's right-hand side, plus the per-step metric
-accumulator of :mod:`symform.metrics`) folded over the ``sample_every`` steps of a stored
-sample interval, that fold repeated with ``mapaccum`` over the intervals. A run is **one**
-call (or a few, when progress is shown); nothing steps from Python, and only the
-decimated samples and the per-interval aggregates are kept.
+Fixed-step methods (``"rk4"``, default, and ``"euler"``) are one CasADi function for the whole
+run: one step (the formation's right-hand side and the metric accumulator of :mod:`symform.metrics`)
+folded over a stored interval's ``sample_every`` steps, repeated with ``mapaccum``: one call (a few
+with progress), nothing steps from Python, only samples and per-interval aggregates are kept.
 
 The step fuses the integrator's stage arithmetic into the formation's per-drone kernels
 (:func:`_stage_kernels`, coupled by :meth:`~symform.closedloop.Formation.couple`); up to
@@ -16,15 +14,15 @@ on disk by the hash of the source) and repeated by a C loop - the compiled count
 Without a compiler, or with ``backend="vm"``, the ``mapaccum`` function runs in CasADi's
 virtual machine; both paths agree to round-off (``tests/test_native.py``).
 
-A formation with faults (:mod:`symform.faults`), or a run with an :class:`Envelope`, carries
-more than ``[x; k]`` from step to step: the delay line, the held attitudes and the envelope
-record (:class:`_Memory`), ``y = [x; k; mem]``. The step's arithmetic is still one flat
-function; only the delay line's shift stays outside it. Without faults and without an envelope
-the functions are exactly the fault-free ones (``tests/test_faults.py`` checks the bits). A run
-that leaves the envelope stops after the stored interval in which it did (the compiled loop
-checks a flag), and one that becomes non-finite stops at once; either raises
-:class:`~symform.errors.IntegrationError` naming the time, the drone and the signal, with what
-was computed in ``exc.result``.
+Every fixed-step run uses the same step and chunk functions: the carried vector is
+``z = [x; agg; k; mem]`` (:class:`_Memory`, laid out by :class:`symform.layout.Segments`), where
+``mem`` holds what faults and an :class:`Envelope` carry between steps (the delay line, the held
+attitudes, the envelope record) and is empty without them. A run that leaves the envelope
+stops after the stored interval in which it did (the compiled loop checks a flag), and one that
+becomes non-finite stops at once; either raises :class:`~symform.errors.IntegrationError` naming
+the time, the drone and the signal, with what was computed in ``exc.result``. The result object
+is :class:`~symform.result.SimulationResult` (re-exported here); :mod:`symform.run` is the
+bridge from a scenario to this function.
 
 ``"cvodes"`` (SUNDIALS, variable step) is available for smooth variants. With the
 sliding-mode terms its Newton iteration meets the infinite Jacobian of ``|x|^(1/2)`` at 0
@@ -33,23 +31,22 @@ try. Its metrics are computed from the stored samples only (it has no fixed step
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import threading
 import time as _time
 import warnings
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable
 
 import casadi as ca
 import numpy as np
 
 from . import __version__, native, options
-from .errors import IntegrationError, ParameterError, ProblemList, ResultFileError, SymformTypeError
+from .errors import IntegrationError, ParameterError, ProblemList, SymformTypeError
 from .layout import AXES, Block, FormationLayout, Segments
 from .metrics import accumulator, agg_block, initial_aggregate
+from .result import SimulationResult
 
 __all__ = ["METHODS", "BACKENDS", "simulate", "SimulationResult", "check_time_grid", "resolve_backend",
            "native_chunk", "native_loop", "NativeFallbackWarning", "Envelope", "VM_LOCK"]
@@ -182,11 +179,49 @@ def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int
     run is exactly what it was before faults existed (the same CasADi function).
     """
     from .closedloop import Formation
-    from .errors import Text, real_array
-
     if not isinstance(formation, Formation):
         raise SymformTypeError(f"formation: expected a symform.closedloop.Formation, received "
                                f"{type(formation).__name__}")
+    n_steps, x0, envelope = _checked_request(formation, x0, dt, horizon, sample_every, method, envelope)
+    backend = resolve_backend(backend)
+    n_chunks = n_steps // sample_every
+    if x0 is None:
+        x0 = formation.initial_state(np.zeros((formation.n, 3)), np.zeros((formation.n, 3)))
+    if envelope is not None:
+        _check_envelope_x0(formation, np.asarray(x0, dtype=float), envelope)
+    if method in ("rk4", "euler"):
+        from .stability import step_limit
+        from .errors import StabilityWarning
+
+        lim = step_limit(formation.topology, formation.gains, method, antisat=formation.config.antisat,
+                         faults=formation.faults, horizon=float(horizon))
+        if dt > lim.dt_max:
+            warnings.warn(lim.message(dt), StabilityWarning, stacklevel=2)
+    wall = _time.perf_counter()
+    if method == "cvodes":
+        data = _run_cvodes(formation, x0, dt, horizon, sample_every, n_chunks)
+    else:
+        data = _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, backend, envelope)
+    wall = _time.perf_counter() - wall
+    info = _meta(formation, meta, data, method, dt, horizon, sample_every, n_steps, wall, envelope)
+    result = SimulationResult(time=data["time"], x=data["x"], signals=data["signals"],
+                              aggregates=data["agg"], steps_per_chunk=data["steps"],
+                              layout=formation.layout, signal_layout=formation.signal_layout, meta=info)
+    _check_stop(result, formation, data.get("envelope_stop"), envelope)
+    res = result.signal("loop_residual")
+    if np.nanmax(np.abs(res)) > 1e-9 * max(1.0, float(np.nanmax(np.abs(result.signal("u_cmd"))))):
+        raise IntegrationError(
+            f"the neighbour-acceleration loop was not solved to tolerance: residual up to "
+            f"{np.nanmax(np.abs(res)):.3g} N m (contraction rate {formation.contraction:.4g}, "
+            f"{formation.sweeps} sweeps)", result=result)
+    return result
+
+
+def _checked_request(formation, x0, dt, horizon, sample_every, method, envelope):
+    """Every problem of a simulation request in one :class:`ParameterError`; returns
+    ``(steps, x0 as a flat array or None, envelope as an Envelope or None)``."""
+    from .errors import Text, real_array
+
     p = ProblemList("simulation request")
     METHODS.check(method, p)
     try:
@@ -219,7 +254,7 @@ def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int
         else:
             p.add("envelope", "an Envelope or a dict with keys theta and/or omega", envelope)
             envelope = None
-    faults = getattr(formation, "faults", None)
+    faults = formation.faults
     if faults is not None:
         if method == "cvodes":
             p.add("method", "a fixed-step method ('rk4' or 'euler') for a formation with faults", method)
@@ -234,33 +269,16 @@ def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int
                 if not math.isclose(round(k) * float(dt), faults.delay.seconds, rel_tol=1e-9, abs_tol=1e-12):
                     p.add("dt", f"a step that divides the delay ({faults.delay.seconds:g} s)", dt)
     p.raise_if_any(ParameterError)
-    backend = resolve_backend(backend)
-    n_chunks = n_steps // sample_every
-    if x0 is None:
-        x0 = formation.initial_state(np.zeros((formation.n, 3)), np.zeros((formation.n, 3)))
-    if envelope is not None:
-        _check_envelope_x0(formation, np.asarray(x0, dtype=float), envelope)
-    if method in ("rk4", "euler"):
-        from .stability import step_limit
-        from .errors import StabilityWarning
+    return n_steps, x0, envelope
 
-        lim = step_limit(formation.topology, formation.gains, method, antisat=formation.config.antisat,
-                         faults=faults, horizon=float(horizon))
-        if dt > lim.dt_max:
-            import warnings
 
-            warnings.warn(lim.message(dt), StabilityWarning, stacklevel=2)
-    wall = _time.perf_counter()
-    if method == "cvodes":
-        data = _run_cvodes(formation, x0, dt, horizon, sample_every, n_chunks)
-    else:
-        data = _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, backend, envelope)
-    wall = _time.perf_counter() - wall
+def _meta(formation, meta, data, method, dt, horizon, sample_every, n_steps, wall, envelope) -> dict:
+    """The metadata stored with a result: ``meta``, the faults, the envelope, the settings, versions."""
     info = dict(meta or {})
-    if faults is not None:
+    if formation.faults is not None:
         from .faults import schedule_summary
 
-        info["faults"] = schedule_summary(faults, float(horizon))
+        info["faults"] = schedule_summary(formation.faults, float(horizon))
     if envelope is not None:
         info["envelope"] = envelope.to_dict()
     info.update({
@@ -272,17 +290,7 @@ def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int
         "symform_version": __version__, "casadi_version": ca.__version__,
         "u_lower": formation.bounds()[0].tolist(), "u_upper": formation.bounds()[1].tolist(),
     })
-    result = SimulationResult(time=data["time"], x=data["x"], signals=data["signals"],
-                              aggregates=data["agg"], steps_per_chunk=data["steps"],
-                              layout=formation.layout, signal_layout=formation.signal_layout, meta=info)
-    _check_stop(result, formation, data.get("envelope_stop"), envelope)
-    res = result.signal("loop_residual")
-    if np.nanmax(np.abs(res)) > 1e-9 * max(1.0, float(np.nanmax(np.abs(result.signal("u_cmd"))))):
-        raise IntegrationError(
-            f"the neighbour-acceleration loop was not solved to tolerance: residual up to "
-            f"{np.nanmax(np.abs(res)):.3g} N m (contraction rate {formation.contraction:.4g}, "
-            f"{formation.sweeps} sweeps)", result=result)
-    return result
+    return info
 
 
 def _law_dict(cfg) -> dict:
@@ -560,9 +568,8 @@ def _sim_function(formation, dt, sample_every, n_chunks, method, envelope=None) 
 
 
 def _segments(n_chunks: int, progress) -> int:
-    if progress is None:
-        return 1
-    return next(d for d in range(min(20, n_chunks), 0, -1) if n_chunks % d == 0)
+    """How many calls a run is split into: 1, or with progress the largest divisor of the chunks up to 20."""
+    return 1 if progress is None else next(d for d in range(min(20, n_chunks), 0, -1) if n_chunks % d == 0)
 
 
 def _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, backend="vm", envelope=None):
@@ -753,10 +760,8 @@ def _check_finite(result, formation) -> None:
 
 def _check_envelope_x0(formation, x0: np.ndarray, envelope) -> None:
     for name, bound, unit in (("theta", envelope.theta, "rad"), ("omega", envelope.omega, "rad/s")):
-        if bound is None:
-            continue
         v = formation.layout.get(x0, name)                # (N, 3)
-        out = np.argwhere(np.abs(v) > bound)
+        out = np.argwhere(np.abs(v) > bound) if bound is not None else ()
         if len(out):
             i, a = out[0]
             raise ParameterError(f"x0: expected an initial state inside the envelope |{name}| <= {bound:g} {unit}, "
@@ -792,173 +797,3 @@ def _check_stop(result, formation, stop, envelope) -> None:
             f"{stop['value']:.6g} {unit} (envelope |{name}| <= {bound:g} {unit}). The run stopped; exc.result "
             f"holds the samples up to t = {t_keep:.6g} s.", result=result.truncated(keep))
     _check_finite(result, formation)
-
-
-# ---------------------------------------------------------------------- the result
-@dataclass(frozen=True, eq=False)
-class SimulationResult:
-    """Decimated trace and per-interval aggregates of one run (the *result*).
-
-    Attributes
-    ----------
-    time : ndarray, shape (n_s,)
-        Sample times (s): the start of every stored interval, and the horizon.
-    x : ndarray, shape (n_s, n_x)
-        Flat states at the sample times (layout :attr:`layout`).
-    signals : ndarray, shape (n_s, n_sig)
-        Output signals at the sample times (layout :attr:`signal_layout`).
-    aggregates : ndarray, shape (n_s - 1, 9 N)
-        Per-interval accumulations of :data:`symform.metrics.AGG_BLOCK`.
-    steps_per_chunk : ndarray, shape (n_s - 1,)
-        Integration steps aggregated in each interval.
-    meta : dict
-        Method, dt, horizon, protocol, law options, wall time, versions, scenario.
-    """
-
-    time: np.ndarray
-    x: np.ndarray
-    signals: np.ndarray
-    aggregates: np.ndarray
-    steps_per_chunk: np.ndarray
-    layout: FormationLayout
-    signal_layout: FormationLayout
-    meta: dict
-
-    # -------------------------------------------------------------- queries
-    @property
-    def n(self) -> int:
-        return self.layout.n
-
-    @property
-    def protocol(self) -> str:
-        return self.meta.get("protocol", "")
-
-    @property
-    def dt(self) -> float:
-        return float(self.meta["dt"])
-
-    @property
-    def horizon(self) -> float:
-        return float(self.meta["horizon"])
-
-    @property
-    def chunk_edges(self) -> np.ndarray:
-        return self.time
-
-    @property
-    def agg_layout(self) -> FormationLayout:
-        return FormationLayout(agg_block(self.signal_layout.block), self.n)
-
-    def state(self, name: str) -> np.ndarray:
-        """State field of every drone, shape (n_s, N, size)."""
-        return self.layout.get(self.x, name)
-
-    def signal(self, name: str) -> np.ndarray:
-        """Signal of every drone, shape (n_s, N, size), or a shared signal, shape (n_s, size)."""
-        return self.signal_layout.get(self.signals, name)
-
-    def aggregate(self, name: str) -> np.ndarray:
-        """Per-interval aggregate, shape (n_s - 1, N, size)."""
-        return self.agg_layout.get(self.aggregates, name)
-
-    def __getitem__(self, label: str) -> np.ndarray:
-        """One scalar series by label, e.g. ``'theta[2].roll'`` (state) or ``'u_cmd[1].yaw'`` (signal)."""
-        try:
-            return self.x[:, self.layout.label_index(label)]
-        except KeyError:
-            return self.signals[:, self.signal_layout.label_index(label)]
-
-    def truncated(self, n_samples: int) -> "SimulationResult":
-        """The first ``n_samples`` samples (for saving what a failed run computed)."""
-        n_samples = max(int(n_samples), 1)
-        return SimulationResult(self.time[:n_samples], self.x[:n_samples], self.signals[:n_samples],
-                                self.aggregates[:n_samples - 1], self.steps_per_chunk[:n_samples - 1],
-                                self.layout, self.signal_layout, dict(self.meta, truncated=True))
-
-    # -------------------------------------------------------------- files
-    def save(self, path: str | Path) -> tuple[Path, Path]:
-        """Write ``path.npz`` (arrays) and ``path.json`` (metadata and layouts), each atomically.
-
-        Each file is written to a temporary name and renamed into place
-        (:func:`symform.fileio.atomic_write`), the JSON last; the JSON records the SHA-256 of
-        the npz, so :meth:`load` detects a pair from two different saves (one interrupted
-        between the two renames).
-        """
-        import hashlib
-        import io
-
-        from .fileio import write_bytes, write_text
-
-        npz, js = _paths(path)
-        npz.parent.mkdir(parents=True, exist_ok=True)
-        buf = io.BytesIO()
-        np.savez_compressed(buf, time=self.time, x=self.x, signals=self.signals,
-                            aggregates=self.aggregates, steps_per_chunk=self.steps_per_chunk)
-        data = buf.getvalue()
-        write_bytes(npz, data)
-        doc = {"format": "symform-result", "version": 1, "meta": self.meta,
-               "layout": self.layout.to_dict(), "signal_layout": self.signal_layout.to_dict(),
-               "arrays": {"time": "s", "x": self.layout.labels(), "signals": self.signal_layout.labels()},
-               "npz_sha256": hashlib.sha256(data).hexdigest()}
-        write_text(js, json.dumps(doc, indent=1, default=_json_default))
-        return npz, js
-
-    @classmethod
-    def load(cls, path: str | Path) -> "SimulationResult":
-        """Read a result written by :meth:`save`."""
-        npz, js = _paths(path)
-        path = npz.with_name(npz.name[:-4])
-        for p in (npz, js):
-            if not p.exists():
-                raise ResultFileError(f"cannot load result {path}: expected {npz.name} and {js.name}, "
-                                      f"{p.name} is missing")
-        try:
-            doc = json.loads(js.read_text())
-        except json.JSONDecodeError as exc:
-            raise ResultFileError(f"{js}: expected JSON written by symform, received invalid JSON ({exc})") from None
-        if doc.get("format") != "symform-result":
-            raise ResultFileError(f"{js}: expected format 'symform-result', received {doc.get('format')!r}")
-        if "npz_sha256" in doc:
-            import hashlib
-
-            digest = hashlib.sha256(npz.read_bytes()).hexdigest()
-            if digest != doc["npz_sha256"]:
-                raise ResultFileError(f"cannot load result {path}: expected {npz.name} with SHA-256 "
-                                      f"{doc['npz_sha256'][:16]}… as recorded in {js.name}, received one with "
-                                      f"{digest[:16]}… (the two files come from different saves)")
-        with np.load(npz, allow_pickle=False) as d:
-            arrays = {k: d[k] for k in ("time", "x", "signals", "aggregates", "steps_per_chunk")}
-        return cls(layout=FormationLayout.from_dict(doc["layout"]),
-                   signal_layout=FormationLayout.from_dict(doc["signal_layout"]), meta=doc["meta"], **arrays)
-
-    def to_csv(self, path: str | Path, what: str = "all") -> Path:
-        """Write a CSV with a ``time`` column and one column per label (``what``: states, signals, all)."""
-        if what not in ("states", "signals", "all"):
-            raise ParameterError(f"what: expected 'states', 'signals' or 'all', received {what!r}")
-        cols, labels = [self.time[:, None]], ["time"]
-        if what in ("states", "all"):
-            cols.append(self.x)
-            labels += self.layout.labels()
-        if what in ("signals", "all"):
-            cols.append(self.signals)
-            labels += ["sig:" + s if what == "all" and s in labels else s for s in self.signal_layout.labels()]
-        from .fileio import atomic_write
-
-        table = np.hstack(cols)
-        return atomic_write(Path(path), lambda fh: np.savetxt(fh, table, delimiter=",", header=",".join(labels),
-                                                              comments="", fmt="%.17g"))
-
-
-def _paths(path) -> tuple[Path, Path]:
-    """``run`` or ``run.npz`` or ``run.json`` -> (``run.npz``, ``run.json``); dots elsewhere in the name are kept."""
-    path = Path(path)
-    stem = path.name[:-4] if path.name.endswith(".npz") else path.name[:-5] if path.name.endswith(".json") else path.name
-    return path.with_name(stem + ".npz"), path.with_name(stem + ".json")
-
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"cannot store {type(o).__name__} in result metadata")

@@ -17,7 +17,7 @@ import numpy as np
 
 from . import metrics as metrics_mod
 from .scenario import Scenario
-from .simulate import SimulationResult, resolve_backend
+from .simulate import SimulationResult, native_loop, resolve_backend, simulate
 
 __all__ = ["Run", "run_protocols", "RunsInterrupted", "STEP_TOLERANCES", "StepCheckRow", "step_check"]
 
@@ -95,7 +95,8 @@ def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float
     jobs = []
     for name in names:                      # symbolic builds: in this thread, one at a time
         plan = scenario.plan(name, dt=step, sample_every=every, backend=backend, **changes)
-        native_ok = sim.method != "cvodes" and backend != "vm" and plan.native_loop() is not None
+        native_ok = sim.method != "cvodes" and backend != "vm" and (
+            native_loop(*plan.loop_args(), required=(backend == "native"), envelope=plan.envelope) is not None)
         jobs.append((name, plan, native_ok))
     if workers is None:
         workers = min(len(jobs), os.cpu_count() or 1)
@@ -113,7 +114,7 @@ def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float
         if progress:
             progress(f"  {name:5s} Omega_id' {mode:9s} dt={step:g} s: {sim.steps * sim.dt / step:.0f} steps ...")
         try:
-            result = plan.run(progress=segment)
+            result = simulate(plan.formation, plan.x0, progress=segment, **plan.kwargs())
         except IntegrationError as exc:
             if on_error is None:
                 raise

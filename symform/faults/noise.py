@@ -5,11 +5,15 @@ See :mod:`symform.faults` (Discretisation) for why it is exact integer arithmeti
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
 
 from .kinds import Noise
+
+if TYPE_CHECKING:                                   # pragma: no cover - annotations only
+    from .schedule import FaultSchedule
 
 __all__ = ["NOISE_MODULUS", "uniform", "gaussian", "noise_samples", "step_noise"]
 
