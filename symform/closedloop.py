@@ -24,6 +24,9 @@ evaluated with stale values:
   residual, which the simulator checks. With ``r >= 1`` we refuse with
   :class:`~symform.errors.AlgebraicLoopError`.
 
+The solvers (levels, sweeps, the contraction rate) are :mod:`symform.coupling`; the closed loop
+uses them for the fault-free graph and, on the union of a fault schedule's graphs, for faults.
+
 Speed
 -----
 The per-drone kernel (:meth:`Formation.drone_kernel`) is the law's SX with the parameters
@@ -139,21 +142,18 @@ class Formation:
             self.law.param_vector(self.drones[i], self.gains[i], topology.in_degree[i], topology.pinning[i])
             for i in range(n)])
         self.faults = _schedule(faults, topology)
-        if self.faults is not None:
-            self._init_faults()
-            return
-        self.signal_layout = FormationLayout(SIGNAL_BLOCK, n, SHARED_SIGNALS)
-        self.sweeps, self.contraction = self._loop_plan()
-        if self.sweeps == 0:
-            self.loop_method = "none"
-        elif self.topology.is_acyclic:
-            self.loop_method = "levels"
+        if self.faults is None:
+            self.signal_layout = FormationLayout(SIGNAL_BLOCK, n, SHARED_SIGNALS)
+            self.sweeps, self.contraction = self._loop_plan()
+            self.loop_method = ("none" if self.sweeps == 0 else "levels" if topology.is_acyclic else "jacobi")
+            self._kernels = self._drone_functions()
+            self._plan = LevelPlan(self)
         else:
-            self.loop_method = "jacobi"
-        self._kernels = self._drone_functions()
-        self._plan = LevelPlan(self)
+            self._init_faults()
         self.rhs = self._build_rhs(signals=True)
         self.rhs_xdot = self._build_rhs(signals=False)
+        if self.faults is not None:
+            self.faults.warn_unreachable()
 
     # ------------------------------------------------------------------
     @property
@@ -360,20 +360,34 @@ class Formation:
         """The formation's right-hand side: :meth:`drone_kernel` coupled by :meth:`couple`.
 
         With ``signals`` the function is ``(x, t) -> (xdot, signals)``, else ``(x, t) -> xdot``
-        (what the inner RK stages need).
+        (what the inner RK stages need). With faults it is the continuous-time view, coupled by
+        :meth:`fault_couple`: the graph, weights and effectiveness in force at ``t`` (selected by
+        time), no noise and no delay (they live in the fixed step of :mod:`symform.simulate`), an
+        isolated drone holding its current attitude; the simulation does not use it, it serves
+        checks and plots.
         """
         lay, n = self.layout, self.n
         x = ca.MX.sym("x", lay.size)
         t = ca.MX.sym("t")
         X = ca.reshape(x, lay.block.size, n)
-        if not signals:
-            xdot = self.couple(self.drone_kernel(False), X, t)[0]
-            return ca.Function("formation_xdot", [x, t], [ca.reshape(xdot, -1, 1)], ["x", "t"], ["xdot"])
         theta = X[self.law.state.slice("theta"), :]
-        xdot, _, sig, residual = self.couple(self.drone_kernel(True), X, t, [self.consistency(theta)])
+        if self.faults is None:
+            name = "formation"
+            couple = lambda kernel, extra: self.couple(kernel, X, t, extra)   # noqa: E731
+            consistency = lambda: self.consistency(theta)                   # noqa: E731
+        else:
+            from .faults import step_values_at_time
+
+            name, sv = "formation_fault", step_values_at_time(self.faults, t)
+            couple = lambda kernel, extra: self.fault_couple(kernel, X, t, sv, extra=extra)  # noqa: E731
+            consistency = lambda: self.fault_consistency(theta, sv["w_int"])                # noqa: E731
+        if not signals:
+            xdot = couple(self.drone_kernel(False), ())[0]
+            return ca.Function(name + "_xdot", [x, t], [ca.reshape(xdot, -1, 1)], ["x", "t"], ["xdot"])
+        xdot, _, sig, residual = couple(self.drone_kernel(True), [consistency()])
         th0, dth0, _ = self.leader.function()(t)
         sig = ca.vertcat(ca.reshape(sig, -1, 1), th0, dth0, residual)
-        return ca.Function("formation_rhs", [x, t], [ca.reshape(xdot, -1, 1), sig], ["x", "t"], ["xdot", "signals"])
+        return ca.Function(name + "_rhs", [x, t], [ca.reshape(xdot, -1, 1), sig], ["x", "t"], ["xdot", "signals"])
 
     def _jacobi(self, q, g, X, omega_m, t, WT, eff=None):
         """Graphs with cycles: Jacobi sweeps on ``U = q + g s_domega(U)`` (module docstring).
@@ -400,7 +414,7 @@ class Formation:
 
     # ------------------------------------------------------------------ faults
     def _init_faults(self) -> None:
-        """The fault-time pieces: signal layout, kernels, the loop plan on the union graph, the rhs."""
+        """The fault-time pieces: signal layout, kernels, the loop plan on the union graph."""
         from . import faults as fl
 
         n, sch = self.n, self.faults
@@ -427,9 +441,6 @@ class Formation:
         self.loop_method = "delayed" if (sch.delay is not None and self._coupling != "none") else self._coupling
         if self.loop_method == "delayed":
             self.sweeps = 0
-        self.rhs = self._fault_rhs(signals=True)
-        self.rhs_xdot = self._fault_rhs(signals=False)
-        sch.warn_unreachable()
 
     def _mode_params(self, mode) -> np.ndarray:
         """:attr:`param_matrix` with a mode's ``deg`` and ``b`` (``b := 1`` for isolated drones)."""
@@ -556,31 +567,6 @@ class Formation:
         n = self.n
         r, c = nonzeros(self.faults.union_intended)
         return edge_consistency(theta, r, c, n, w_int)
-
-    def _fault_rhs(self, signals: bool) -> ca.Function:
-        """The continuous-time view ``(x, t) -> (xdot[, signals])`` of a formation with faults.
-
-        The graph, weights and effectiveness in force at ``t`` (selected by time); no noise and no
-        delay (they live in the fixed step of :mod:`symform.simulate`); an isolated drone holds
-        its current attitude. The simulation does not use it; it serves checks and plots.
-        """
-        from .faults import step_values_at_time
-
-        lay, n = self.layout, self.n
-        x = ca.MX.sym("x", lay.size)
-        t = ca.MX.sym("t")
-        X = ca.reshape(x, lay.block.size, n)
-        sv = step_values_at_time(self.faults, t)
-        if not signals:
-            xdot = self.fault_couple(self.drone_kernel(False), X, t, sv)[0]
-            return ca.Function("formation_fault_xdot", [x, t], [ca.reshape(xdot, -1, 1)], ["x", "t"], ["xdot"])
-        theta = X[self.law.state.slice("theta"), :]
-        xdot, _, sig, residual = self.fault_couple(self.drone_kernel(True), X, t, sv,
-                                                   extra=[self.fault_consistency(theta, sv["w_int"])])
-        th0, dth0, _ = self.leader.function()(t)
-        sig = ca.vertcat(ca.reshape(sig, -1, 1), th0, dth0, residual)
-        return ca.Function("formation_fault_rhs", [x, t], [ca.reshape(xdot, -1, 1), sig],
-                           ["x", "t"], ["xdot", "signals"])
 
     def start_signals(self, x0) -> np.ndarray:
         """The signals at ``t = 0`` as the first simulation step computes them (faults included).

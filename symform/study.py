@@ -16,6 +16,7 @@ from typing import Callable
 import numpy as np
 
 from . import metrics as metrics_mod
+from .errors import IntegrationError
 from .scenario import Scenario
 from .simulate import SimulationResult, native_loop, resolve_backend, simulate
 
@@ -70,8 +71,7 @@ def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float
     most one per protocol). The compiled path releases the GIL while it integrates, so the
     runs share the cores; with the VM backend (or ``workers=1``) they run one after the
     other. Results do not depend on it: each run is the same deterministic computation.
-    ``backend`` is passed to :func:`~symform.simulate.simulate`. Each run is
-    :meth:`Scenario.plan <symform.scenario.Scenario.plan>` (the one bridge from a scenario to a run).
+    ``backend`` as :func:`~symform.simulate.simulate`; each run is :meth:`Scenario.plan`.
 
     ``on_done(run)`` is called (in the calling thread) as each run finishes, so a caller can
     save it at once. ``on_error(name, exc)``: when given, a run that fails with
@@ -84,8 +84,6 @@ def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float
         On Ctrl-C, with the runs that had finished (running ones stop at their next progress
         segment, a twentieth of a run at most).
     """
-    from .errors import IntegrationError
-
     sim = scenario.sim
     step = sim.dt if dt is None else dt
     every = max(1, int(round(sim.sample_every * sim.dt / step)))

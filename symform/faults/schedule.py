@@ -242,7 +242,10 @@ def start_values(schedule: FaultSchedule) -> dict:
 
 
 def weight_matrix(mask: np.ndarray, w) -> ca.MX:
-    """An N x N MX with the sparsity of ``mask`` and nonzeros ``w`` (column-major order, as :func:`symform.layout.nonzeros`)."""
+    """An N x N MX with the sparsity of ``mask`` and nonzeros ``w``.
+
+    ``w`` in column-major order, as :func:`symform.layout.nonzeros` lists them.
+    """
     r, c = nonzeros(mask)
     sp = ca.Sparsity.triplet(mask.shape[0], mask.shape[1], r.tolist(), c.tolist())
     if len(r) == 0:
