@@ -380,7 +380,7 @@ class Formation:
 
             name, sv = "formation_fault", step_values_at_time(self.faults, t)
             couple = lambda kernel, extra: self.fault_couple(kernel, X, t, sv, extra=extra)  # noqa: E731
-            consistency = lambda: self.fault_consistency(theta, sv["w_int"])                # noqa: E731
+            consistency = lambda: self.consistency(theta, sv["w_int"])                # noqa: E731
         if not signals:
             xdot = couple(self.drone_kernel(False), ())[0]
             return ca.Function(name + "_xdot", [x, t], [ca.reshape(xdot, -1, 1)], ["x", "t"], ["xdot"])
@@ -558,16 +558,6 @@ class Formation:
         q, g = law.u_affine.map(n)(Xm, ca.vertcat(S, ca.MX.zeros(3, n)), lead_eff, P)
         return self._jacobi(q, g, X, Xm[st.slice("omega"), :], t, WT, sv["eff"])
 
-    def fault_consistency(self, theta, w_int):
-        """Consistency error on the *intended* graph (switches, no link losses) with weights ``w_int``.
-
-        ``sqrt(sum_j abar_ij(t) |Theta_i - Theta_j|^2)``, true attitudes ``theta`` (3 x N); a lost
-        link does not remove the disagreement across it from the metric. Returns shape (1, N).
-        """
-        n = self.n
-        r, c = nonzeros(self.faults.union_intended)
-        return edge_consistency(theta, r, c, n, w_int)
-
     def start_signals(self, x0) -> np.ndarray:
         """The signals at ``t = 0`` as the first simulation step computes them (faults included).
 
@@ -590,17 +580,23 @@ class Formation:
         if self.faults.delay is not None:
             delayed = ca.vertcat(theta, omega, ca.MX.zeros(3, n))
         outs = self.fault_couple(self.drone_kernel(True), X, t, sv, Z, None, delayed,
-                                 extra=[self.fault_consistency(theta, sv["w_int"])])
+                                 extra=[self.consistency(theta, sv["w_int"])])
         th0, dth0, _ = self.leader.function()(t)
         sig = ca.vertcat(ca.reshape(outs[2], -1, 1), th0, dth0, outs[-1])
         return np.array(ca.Function("start_signals", [x], [sig])(x0)).ravel()
 
 
-    def consistency(self, theta):
+    def consistency(self, theta, w_int=None):
         """``sqrt(sum_j a_ij |Theta_i - Theta_j|^2)`` per drone, edge by edge (no cancellation).
 
-        ``theta``: CasADi MX, shape (3, N), one column per drone; returns shape (1, N), dense.
+        ``theta``: CasADi MX, shape (3, N), true attitudes, one column per drone; returns shape
+        (1, N), dense. With faults the weights are ``w_int``, those of the *intended* graph in
+        force (switches, no link losses: a lost link does not remove the disagreement across it
+        from the metric), on the nonzeros of the schedule's ``union_intended``.
         """
+        if self.faults is not None:
+            r, c = nonzeros(self.faults.union_intended)
+            return edge_consistency(theta, r, c, self.n, w_int)
         A = self.topology.adjacency
         ii, jj = np.nonzero(A)
         return edge_consistency(theta, ii, jj, self.n, A[ii, jj])

@@ -365,6 +365,10 @@ class Segments:
     def slice(self, name: str) -> slice:
         return self._slices[name]
 
+    def span(self, first: str, last: str) -> slice:
+        """From the start of ``first`` to the end of ``last`` (consecutive pieces as one slice)."""
+        return slice(self._slices[first].start, self._slices[last].stop)
+
     def length(self, name: str) -> int:
         s = self._slices[name]
         return s.stop - s.start

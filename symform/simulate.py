@@ -341,8 +341,8 @@ def _stage_kernels(formation, dt: float, method: str) -> list[ca.Function]:
     return out
 
 
-def _formation_step(formation, x, k, dt: float, method: str, H=None, delayed=None):
-    """``(x_next, signals, hold, newest)`` of one step of the formation (MX), stages fused in.
+def _formation_step(formation, x, k, t, dt: float, method: str, H=None, delayed=None):
+    """``(x_next, signals, hold, newest)`` of step ``k`` (at ``t = k dt``) of the formation (MX), stages fused in.
 
     Without faults the stages are coupled by :meth:`~symform.closedloop.Formation.couple`, their
     results kept split by level between stages (no formation-wide copies) and gathered once;
@@ -354,7 +354,6 @@ def _formation_step(formation, x, k, dt: float, method: str, H=None, delayed=Non
     ``newest`` this step's slot, ``[Theta_m; Omega_m; tx]`` at the step's start.
     """
     n, st = formation.n, formation.law.state
-    t = k * dt
     X = ca.reshape(x, st.size, n)
     theta = X[st.slice("theta"), :]
     hold = newest = None
@@ -374,7 +373,7 @@ def _formation_step(formation, x, k, dt: float, method: str, H=None, delayed=Non
         omega_m = omega if Z is None else omega + Z[3:, :]
         hold = ca.if_else(ca.repmat(sv["iso_prev"], 3, 1), H, theta_m)      # frozen from the first isolated step
         X0, gather = X, (lambda M: M)                                        # noqa: E731
-        first = [formation.fault_consistency(theta, sv["w_int"])]
+        first = [formation.consistency(theta, sv["w_int"])]
 
         def couple(kernel, Xs, tt, extra):
             return formation.fault_couple(kernel, Xs, tt, sv, Z, hold, delayed, extra)
@@ -469,38 +468,45 @@ def _step_function(formation, dt: float, method: str, with_signals: bool, expand
     subexpressions merged: the RK stages share the leader's terms) up to :data:`EXPAND_UP_TO`
     drones. With a delay line its shift by one slot stays outside the core, a block copy in the
     MX graph (one loop in the generated C rather than 9 N d assignments, which gcc compiles
-    slowly); with an empty ``mem`` the whole step is expanded.
+    slowly); with an empty ``mem`` the step is built on ``z`` directly and expanded whole.
     """
     n = formation.n
     mem = _Memory(formation, dt, envelope)
     faulty = formation.faults is not None
-    x, agg, k = ca.MX.sym("x", formation.layout.size), ca.MX.sym("agg", mem.nagg), ca.MX.sym("k")
+    z = ca.MX.sym("z", mem.z.size)
+    Zs = mem.z.split(z)
+    if mem.size:
+        x, agg, k = ca.MX.sym("x", formation.layout.size), ca.MX.sym("agg", mem.nagg), ca.MX.sym("k")
+    else:                                   # no memory: the step is built on z itself (no core function)
+        x, agg, k = Zs["x"], Zs["agg"], Zs["k"]
     H = ca.MX.sym("hold", 3, n) if faulty else None
     e = ca.MX.sym("env", 4) if envelope is not None else None
     delayed = ca.MX.sym("delayed", 9, n) if mem.kd else None
-    x_next, sig, hold, newest = _formation_step(formation, x, k, dt, method, H, delayed)
-    core_in = [x, agg, k] + [v for v in (H, e, delayed) if v is not None]
-    core_out = [x_next, accumulator(formation)(agg, sig, k * dt)]
+    t = k * dt
+    x_next, sig, hold, newest = _formation_step(formation, x, k, t, dt, method, H, delayed)
+    core_out = [x_next, accumulator(formation)(agg, sig, t)]
     core_out += [hold] if faulty else []
-    core_out += [_envelope_update(formation, x_next, k * dt + dt, e, envelope)] if envelope is not None else []
+    core_out += [_envelope_update(formation, x_next, t + dt, e, envelope)] if envelope is not None else []
     core_out += [newest] if mem.kd else []
     core_out += [sig] if with_signals else []
-    core = ca.Function("step_core" + ("_sig" if with_signals else ""), core_in, core_out)
     flat = formation.n <= EXPAND_UP_TO if expand is None else expand
-    if flat and mem.size:
-        core = core.expand(core.name(), {"cse": True})
-    z = ca.MX.sym("z", mem.z.size)
-    Zs = mem.z.split(z)
     m = mem.layout.split(Zs["mem"])
-    args = [Zs["x"], Zs["agg"], Zs["k"]]
-    if faulty:
-        args.append(ca.reshape(m["hold"], 3, n))
-    if envelope is not None:
-        args.append(m["env"])
     buf = m["buf"]
-    if mem.kd:
-        args.append(ca.reshape(buf[buf.numel() - 9 * n:], 9, n))
-    res = list(core(*args))
+    if mem.size:
+        core_in = [x, agg, k] + [v for v in (H, e, delayed) if v is not None]
+        core = ca.Function("step_core" + ("_sig" if with_signals else ""), core_in, core_out)
+        if flat:
+            core = core.expand(core.name(), {"cse": True})
+        args = [Zs["x"], Zs["agg"], Zs["k"]]
+        if faulty:
+            args.append(ca.reshape(m["hold"], 3, n))
+        if envelope is not None:
+            args.append(m["env"])
+        if mem.kd:
+            args.append(ca.reshape(buf[buf.numel() - 9 * n:], 9, n))
+        res = list(core(*args))
+    else:
+        res = core_out
     x_n, agg_n = res.pop(0), res.pop(0)
     parts = {}
     if faulty:
@@ -548,8 +554,9 @@ def _chunk_function(formation, dt: float, sample_every: int, method: str, expand
         zz = ca.MX.sym("z", step.size1_in(0))
         inner = ca.Function("step", [zz], [step(zz)[0]], ["z"], ["z_next"])
         z = inner.fold(sample_every - 1)(z)
-    Z = mem.z.split(z)
-    chunk = ca.Function("chunk", [y], [ca.vertcat(Z["x"], Z["k"], Z["mem"]), ca.densify(sig0), Z["agg"]],
+    zs = mem.z
+    chunk = ca.Function("chunk", [y], [ca.vertcat(z[zs.slice("x")], z[zs.span("k", "mem")]), ca.densify(sig0),
+                                       z[zs.slice("agg")]],
                         ["y"], ["y_next", "signals", "agg"])
     cache[key] = chunk
     cache[key + ("signals",)] = ca.Function("signals_at", [y], [ca.densify(step(z0)[1])], ["y"], ["signals"])
