@@ -98,7 +98,7 @@ def draw_initial_states(scenario, runs: int, *, seed: int = 0, theta_spread: flo
         if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
             problems.append(f"{name}: expected a finite number >= 0, received {v!r}")
     if problems:
-        raise ParameterError("invalid Monte Carlo settings:\n  - " + "\n  - ".join(problems))
+        raise ParameterError("invalid Monte Carlo settings:\n  - " + "\n  - ".join(problems), problems=problems)
     rng = np.random.default_rng(seed)
     n = scenario.n
     theta = scenario.theta0[None] + rng.uniform(-theta_spread, theta_spread, size=(runs, n, 3))
