@@ -400,9 +400,8 @@ class _Memory:
     ``buf``: the delay line, ``d`` slots of every drone's ``[Theta_m; Omega_m; tx]`` (9 N each),
     newest first; ``hold``: the held attitudes (3 N); ``env``: the envelope record
     ``[left, t, index, value]`` (``left`` 0/1; ``t`` the first time outside, ``index`` the
-    flat entry of :data:`ENVELOPE_BLOCK` per drone, ``value`` its value; -1 before). Each may be
-    empty: without faults and envelope ``mem`` is. ``z`` (a step's carried vector,
-    ``[x; agg; k; mem]``) and ``y`` (a chunk's, ``[x; k; mem]``) are laid out by :attr:`z` and :attr:`y`.
+    flat entry of :data:`ENVELOPE_BLOCK` per drone, ``value`` its value; -1 before); each may be
+    empty. :attr:`z` lays out a step's ``[x; agg; k; mem]``, :attr:`y` a chunk's ``[x; k; mem]``.
     """
 
     def __init__(self, formation, dt: float, envelope):
@@ -462,13 +461,10 @@ def _envelope_update(formation, x_next, t_next, e, envelope):
 def _step_function(formation, dt: float, method: str, with_signals: bool, expand, envelope) -> ca.Function:
     """One step ``z -> z_next`` (and ``signals`` at the step's start when ``with_signals``).
 
-    ``z = [x; agg; k; mem]`` (:class:`_Memory`): the state, the chunk's running aggregate, the
-    integer step count ``k`` (time is ``k * dt``, never accumulated: TRAPS.md) and the carried
-    memory. The step's arithmetic is one *core* function; expanded to flat SX (common
-    subexpressions merged: the RK stages share the leader's terms) up to :data:`EXPAND_UP_TO`
-    drones. With a delay line its shift by one slot stays outside the core, a block copy in the
-    MX graph (one loop in the generated C rather than 9 N d assignments, which gcc compiles
-    slowly); with an empty ``mem`` the step is built on ``z`` directly and expanded whole.
+    ``z = [x; agg; k; mem]`` (:class:`_Memory`; time is ``k * dt``, never accumulated: TRAPS.md).
+    Expanded to flat SX (common subexpressions merged) up to :data:`EXPAND_UP_TO` drones: the
+    whole step when ``mem`` is empty, else a *core* function, the delay line's shift by one slot
+    staying outside it (one loop in the generated C rather than 9 N d assignments, slow in gcc).
     """
     n = formation.n
     mem = _Memory(formation, dt, envelope)
@@ -530,19 +526,19 @@ def _envelope_key(envelope):
 
 
 def _chunk_function(formation, dt: float, sample_every: int, method: str, expand=None,
-                    envelope=None) -> ca.Function:
+                    envelope=None, signals: bool = False) -> ca.Function:
     """One stored interval: ``y = [x; k; mem] -> (y_next, signals at its start, its aggregate)``.
 
     The first step also returns the signals of its start state (stored as the sample); the
     remaining ``sample_every - 1`` steps are a ``fold`` of the same step, its signals dropped
-    (one copy of its code: half the C to compile). Cached on the formation, with the function
-    ``y -> signals`` of the last sample under the key ``+ ("signals",)``.
+    (one copy of its code: half the C to compile). With ``signals``: the function
+    ``y -> signals at y`` instead (the last sample's). Both cached on the formation.
     """
     expand = formation.n <= EXPAND_UP_TO if expand is None else bool(expand)
     key = ("chunk", float(dt), int(sample_every), method, expand, _envelope_key(envelope))
     cache = formation.__dict__.setdefault("_sim_cache", {})
     if key in cache:
-        return cache[key]
+        return cache[key + ("signals",)] if signals else cache[key]
     mem = _Memory(formation, dt, envelope)
     agg0 = ca.DM(initial_aggregate(formation.n, agg_block(formation.signal_layout.block)))
     y = ca.MX.sym("y", mem.y.size)
@@ -560,7 +556,7 @@ def _chunk_function(formation, dt: float, sample_every: int, method: str, expand
                         ["y"], ["y_next", "signals", "agg"])
     cache[key] = chunk
     cache[key + ("signals",)] = ca.Function("signals_at", [y], [ca.densify(step(z0)[1])], ["y"], ["signals"])
-    return chunk
+    return cache[key + ("signals",)] if signals else chunk
 
 
 def _sim_function(formation, dt, sample_every, n_chunks, method, envelope=None) -> ca.Function:
@@ -641,10 +637,7 @@ def _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, back
     with VM_LOCK:
         if mem.size:
             y_last = np.concatenate([X[-1], [m * sample_every], Ys[m - 1, nx + 1:] if m else y[nx + 1:]])
-            expand = formation.n <= EXPAND_UP_TO
-            _chunk_function(formation, dt, sample_every, method, expand, envelope)
-            sig_fn = formation._sim_cache[("chunk", float(dt), int(sample_every), method, expand,
-                                           _envelope_key(envelope), "signals")]
+            sig_fn = _chunk_function(formation, dt, sample_every, method, None, envelope, signals=True)
             sig_T = np.array(sig_fn(y_last)).ravel()
         else:
             sig_T = np.array(formation.rhs(X[-1], m * sample_every * dt)[1]).ravel()
