@@ -33,6 +33,7 @@ from .errors import ParameterError, ProblemList, real_array
 from .lawdef import Auxiliary, LawDefinition, LawDefinitionError, Observer, PaperObserver, Signals, evaluate
 from .layout import AXES, Block
 from .observer import DifferentiatorConfig
+from .options import IDO_INPUTS, OBSERVER_INITS, OMEGA_DOT
 
 __all__ = ["Gains", "PAPER_GAINS", "LawConfig", "PROTOCOLS", "OMEGA_DOT_MODES", "DroneLaw",
            "SIDO_LAW", "IDO_LAW", "COM_LAW", "SIDO_PLUS_LAW", "PAPER_AUXILIARY", "LAWS", "lyapunov_candidate",
@@ -41,16 +42,8 @@ __all__ = ["Gains", "PAPER_GAINS", "LawConfig", "PROTOCOLS", "OMEGA_DOT_MODES", 
            "aux_dynamics", "neighbour_error", "virtual_control", "rate_error", "control_law",
            "z_omega_dynamics"]
 
-#: How the neighbours' accelerations Omega_j' inside Omega_id' are obtained.
-OMEGA_DOT_MODES = {
-    "exact": "true Omega_j' = F_j + G_j sat(U_j) + D_j, as the paper's analysis assumes "
-             "(not locally available: it contains the neighbours' unknown disturbances)",
-    "estimated": "what a neighbour can transmit: F_j + G_j sat(U_j) + D^_j (its own estimate; "
-                 "D^_j = 0 without an observer)",
-    "none": "neighbour accelerations neglected (Omega_j' := 0)",
-}
-IDO_INPUTS = ("commanded", "applied")
-OBSERVER_INITS = ("consistent", "zero")
+#: How the neighbours' accelerations Omega_j' inside Omega_id' are obtained (the registry's set).
+OMEGA_DOT_MODES = OMEGA_DOT
 
 
 def _gain3(name, value, p: ProblemList) -> tuple:
@@ -149,12 +142,8 @@ class LawConfig:
                 p.raise_if_any(ParameterError)
             object.__setattr__(self, "observer", self.definition.has_paper_observer)
             object.__setattr__(self, "antisat", self.definition.auxiliary == PAPER_AUXILIARY)
-        if self.omega_dot not in OMEGA_DOT_MODES:
-            p.add("omega_dot", "one of " + ", ".join(map(repr, OMEGA_DOT_MODES)), self.omega_dot)
-        if self.ido_observer_input not in IDO_INPUTS:
-            p.add("ido_observer_input", "one of " + ", ".join(map(repr, IDO_INPUTS)), self.ido_observer_input)
-        if self.observer_init not in OBSERVER_INITS:
-            p.add("observer_init", "one of " + ", ".join(map(repr, OBSERVER_INITS)), self.observer_init)
+        for options in (OMEGA_DOT, IDO_INPUTS, OBSERVER_INITS):
+            options.check(getattr(self, options.option), p)
         for name in ("observer", "antisat"):
             if not isinstance(getattr(self, name), bool):
                 p.add(name, "true or false", getattr(self, name))
