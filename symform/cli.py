@@ -8,7 +8,9 @@
 Errors in the user's input print one clear message and exit with status 2; nothing already
 written is removed. A run that diverges or leaves its envelope (``[simulation] envelope``)
 prints why, keeps what it computed (``..._partial.npz/json``) and the command exits with
-status 1. Ctrl-C exits with status 130 and lists the files of the runs that had finished:
+status 1. A file that cannot be written (disk full, no permission, read-only file system)
+prints the file, the bytes it needed and the bytes free, the files saved before and the runs
+not saved, and exits with status 1. Ctrl-C exits with status 130 and lists the files of the runs that had finished:
 each run is saved as soon as it finishes, and every file is written atomically.
 """
 from __future__ import annotations
@@ -22,7 +24,7 @@ import warnings
 from pathlib import Path
 
 from .errors import StabilityWarning, SymformError
-from .fileio import write_text
+from .fileio import OutputError, as_output_error, make_dir, write_text
 
 __all__ = ["main"]
 
@@ -55,10 +57,11 @@ def _cmd_simulate(args) -> int:
     names = args.protocol or [c.name for c in sc.protocols]
     for name in names:
         sc.protocol(name)  # validates the name before anything runs
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_dir(args.out)
     _say(f"simulating scenario {sc.name!r}: {', '.join(names)} ({sc.sim.steps} steps each)")
-    kept: list[str] = []
+    kept: list[str] = []                   # files of the runs saved completely
+    written: list[str] = []                # every file written completely (a disk may fill mid-run)
+    saved_runs: list[str] = []
     failed: list[str] = []
 
     def stem_of(name: str, mode: str) -> Path:
@@ -66,14 +69,16 @@ def _cmd_simulate(args) -> int:
 
     def save(run) -> None:                 # each run as soon as it finishes (Ctrl-C keeps them)
         stem = stem_of(run.protocol, run.omega_dot)
-        npz, js = run.result.save(stem)
-        files = [str(npz), str(js)]
+        files = [str(p) for p in run.result.save(stem)]
+        written.extend(files)
         if args.csv:
             files.append(str(run.result.to_csv(stem.with_name(stem.name + ".csv"))))
+            written.append(files[-1])
         mpath = stem.with_name(stem.name + "_metrics.json")
         write_text(mpath, json.dumps(run.metrics.to_dict(), indent=1) + "\n")
         files.append(str(mpath))
         kept.extend(files)
+        saved_runs.append(run.protocol)
         _say(f"  wrote {', '.join(files)}")
 
     def failure(name: str, exc) -> None:   # a diverged run: say why, keep what it computed
@@ -90,6 +95,10 @@ def _cmd_simulate(args) -> int:
         run_protocols(sc, omega_dot=args.omega_dot, protocols=names, progress=_say, on_done=save, on_error=failure)
     except RunsInterrupted as exc:
         exc.kept = list(kept)
+        raise
+    except OutputError as exc:             # disk full, read-only...: say what was saved and what was not
+        exc.saved = list(dict.fromkeys(kept + written))
+        exc.not_saved = [n for n in names if n not in saved_runs and n not in failed]
         raise
     return 1 if failed else 0
 
@@ -152,7 +161,8 @@ EXTENSIONS = ("symform.verify.cli", "symform.codegen.cli")
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the ``symform`` command; returns the exit status (0; 1 when a run diverged or left its envelope;
+    """Run the ``symform`` command; returns the exit status (0; 1 when a run diverged or left its envelope
+    or a file could not be written;
     2 for bad input; 130 when interrupted).
 
     Parameters
@@ -177,7 +187,7 @@ def _show_warning(command: str, default):
     from .faults import UnreachableWarning
 
     def show(message, category, filename, lineno, file=None, line=None):
-        if issubclass(category, (StabilityWarning, UnreachableWarning)):
+        if issubclass(category, (StabilityWarning, UnreachableWarning)) or category.__module__.startswith("symform"):
             print(f"symform {command}: warning: {message}", file=sys.stderr, flush=True)
         else:
             default(message, category, filename, lineno, file, line)
@@ -190,9 +200,17 @@ def _run(args, t0: float) -> int:
     except SymformError as exc:
         print(f"symform {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except OSError as exc:  # e.g. --out names an existing file, or a directory that cannot be written
-        print(f"symform {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+    except OSError as exc:
+        failed = as_output_error(exc)      # the machine: disk full, no permission, read-only -> 1
+        if failed is None:                 # e.g. --out names an existing file: bad input -> 2
+            print(f"symform {args.command}: error: {exc}", file=sys.stderr)
+            return 2
+        print(f"symform {args.command}: error: {failed}", file=sys.stderr)
+        for path in failed.saved:
+            print(f"symform {args.command}: saved {path}", file=sys.stderr)
+        if failed.not_saved:
+            print(f"symform {args.command}: not saved: {', '.join(failed.not_saved)}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt as exc:
         kept = list(getattr(exc, "kept", []) or [])
         finished = list(getattr(exc, "finished", {}) or {})

@@ -23,13 +23,16 @@ The cache folder is ``$SYMFORM_CACHE`` if set, else ``$XDG_CACHE_HOME/symform``,
 from __future__ import annotations
 
 import ctypes
+import errno
 import hashlib
+import json
 import os
 import shutil
 import subprocess
 import tempfile
 import threading
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,8 +41,13 @@ import numpy as np
 
 from .errors import SymformError
 
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - Windows: no lock; the renames alone keep entries whole
+    fcntl = None
+
 __all__ = ["FLAGS", "NativeUnavailable", "BuildInfo", "NativeLoop", "cache_dir", "compiler", "available",
-           "compile_function", "compile_loop", "clear_memory_cache"]
+           "compile_function", "compile_loop", "clear_memory_cache", "CacheWarning", "check_entry"]
 
 #: gcc flags of the compiled path. ``-fPIC`` is required for a shared library and slows
 #: flat generated code (helpers stop inlining); ``-fno-semantic-interposition`` recovers
@@ -131,6 +139,12 @@ def source_of(f: ca.Function) -> str:
 def compile_function(f: ca.Function, *, flags=FLAGS, extra_source: str = "") -> tuple[ca.Function, BuildInfo]:
     """The native version of ``f``, from the cache or compiled now.
 
+    A cached library is loaded only after its SHA-256 and size match the record written
+    beside it when it was built (``<key>.so.json``); a damaged entry (truncated, overwritten,
+    without its record) is removed and rebuilt, with one :class:`CacheWarning`. A cache
+    folder that cannot be written is replaced, for the rest of the process, by a private
+    temporary one (one :class:`CacheWarning`).
+
     Parameters
     ----------
     f : casadi.Function
@@ -149,7 +163,8 @@ def compile_function(f: ca.Function, *, flags=FLAGS, extra_source: str = "") -> 
     Raises
     ------
     NativeUnavailable
-        No compiler, or the compile failed (the message is one line, with the reason).
+        No compiler, or the compile failed, or no cache folder can be written (the message
+        is one line, with the reason).
     """
     found = compiler()
     if found is None:
@@ -167,18 +182,12 @@ def compile_function(f: ca.Function, *, flags=FLAGS, extra_source: str = "") -> 
         if key in _MEMORY:
             fun, info = _MEMORY[key]
             return fun, BuildInfo(key, info.library, True, t_gen, 0.0, 0.0, len(src))
-    folder = cache_dir()
-    lib = folder / f"{key[:32]}.so"
-    t_comp = 0.0
-    cached = lib.exists()
-    if not cached:
-        try:
-            folder.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise NativeUnavailable(f"cannot create the cache folder {folder}: {exc.strerror}") from None
-        t1 = time.perf_counter()
-        _build(cc, src, lib, flags, folder)
-        t_comp = time.perf_counter() - t1
+    configured = cache_dir()
+    folder = _FALLBACK.get(configured, configured)
+    stem = key[:32]
+    t1 = time.perf_counter()
+    lib, cached = _entry(folder, stem, key, cc, src, flags)
+    t_comp = 0.0 if cached else time.perf_counter() - t1
     t2 = time.perf_counter()
     try:
         fun = ca.external(f.name(), str(lib))
@@ -190,9 +199,165 @@ def compile_function(f: ca.Function, *, flags=FLAGS, extra_source: str = "") -> 
     return fun, info
 
 
-def _build(cc: str, src: str, lib: Path, flags, folder: Path) -> None:
-    """Compile ``src`` into ``lib`` atomically (temporary names, then a rename)."""
-    with tempfile.TemporaryDirectory(prefix="build-", dir=folder) as tmp:
+# ---------------------------------------------------------------------- the cache entries
+class CacheWarning(RuntimeWarning):
+    """A damaged cache entry was rebuilt, or the cache folder could not be written and a temporary one is used.
+
+    Always one line; the run goes on.
+    """
+
+
+#: The record written beside each library: ``<stem>.so`` and ``<stem>.so.json``.
+RECORD_SUFFIX = ".json"
+
+# configured cache folder -> the temporary folder used instead (it could not be written)
+_FALLBACK: dict[Path, Path] = {}
+
+
+def _record_path(lib: Path) -> Path:
+    return lib.with_name(lib.name + RECORD_SUFFIX)
+
+
+def _sha256_of(path: Path) -> tuple[str, int]:
+    """(SHA-256, size) of a file, read in blocks (never mapped: a truncated mapping is a Bus error)."""
+    h, n = hashlib.sha256(), 0
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+            n += len(block)
+    return h.hexdigest(), n
+
+
+def check_entry(lib: str | Path, key: str | None = None) -> str | None:
+    """Why the cached library ``lib`` must not be loaded, or ``None`` when it is intact.
+
+    Intact: ``lib`` exists, its record ``lib.json`` exists, names ``key`` (when given), and the
+    SHA-256 and size of ``lib`` are those recorded when it was built. Reading is enough (no
+    lock): entries are only ever renamed into place, never changed where they are.
+    """
+    lib = Path(lib)
+    rec = _record_path(lib)
+    try:
+        doc = json.loads(rec.read_text())
+        want_sha, want_size = str(doc["sha256"]), int(doc["bytes"])
+        want_key = doc.get("key")
+    except FileNotFoundError:
+        return "missing" if not lib.exists() else "has no build record (checksum) beside it"
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return f"has an unreadable build record {rec.name} ({type(exc).__name__})"
+    if key is not None and want_key != key:
+        return f"has a build record of another key ({str(want_key)[:16]}…)"
+    try:
+        sha, size = _sha256_of(lib)
+    except FileNotFoundError:
+        return "missing"
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror})"
+    if size != want_size:
+        return f"is {size} bytes where {want_size} were recorded at build time (truncated or overwritten)"
+    if sha != want_sha:
+        return f"has SHA-256 {sha[:16]}… where {want_sha[:16]}… was recorded at build time (damaged)"
+    return None
+
+
+def _entry(folder: Path, stem: str, key: str, cc: str, src: str, flags) -> tuple[Path, bool]:
+    """The verified library of ``key`` in ``folder`` (or the fallback folder): ``(path, loaded from cache)``."""
+    lib = folder / f"{stem}.so"
+    if check_entry(lib, key) is None:                  # the common case: no lock, no write
+        if any(folder.glob(f"build-{stem}-*")):        # a build of it was killed after its rename
+            try:
+                with _FolderLock(folder / f"{stem}.lock"):
+                    _remove_stale_builds(folder, stem)
+            except OSError:
+                pass                                   # a read-only cache: leave it
+        return lib, True
+    try:
+        return _locked_build(folder, stem, key, cc, src, flags)
+    except OSError as exc:
+        if folder in _FALLBACK.values():
+            raise NativeUnavailable(f"cannot write the compile cache {folder}: {_why(exc)}") from None
+        configured = folder
+        folder = _temporary_cache()
+        _FALLBACK[configured] = folder
+        warnings.warn(f"symform: the compile cache {configured} cannot be written ({_why(exc)}); "
+                      f"using {folder} for this process", CacheWarning, stacklevel=4)
+        return _entry(folder, stem, key, cc, src, flags)
+
+
+def _why(exc: OSError) -> str:
+    where = f": {exc.filename}" if getattr(exc, "filename", None) else ""
+    return f"{exc.strerror or exc}{where}"
+
+
+def _temporary_cache() -> Path:
+    """A cache folder of this user under the temporary directory (created private; never another user's)."""
+    uid = os.getuid() if hasattr(os, "getuid") else 0
+    path = Path(tempfile.gettempdir()) / f"symform-cache-{uid}"
+    try:
+        path.mkdir(mode=0o700, exist_ok=True)
+        st = path.lstat()
+        if path.is_symlink() or (hasattr(os, "getuid") and st.st_uid != uid):
+            raise PermissionError(f"{path} belongs to someone else")
+        return path
+    except OSError:
+        return Path(tempfile.mkdtemp(prefix="symform-cache-"))
+
+
+class _FolderLock:
+    """An exclusive lock on ``<stem>.lock`` in the cache folder (``flock``: released when the process dies)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.fd = None
+
+    def __enter__(self):
+        self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o666)
+        if fcntl is not None:
+            fcntl.flock(self.fd, fcntl.LOCK_EX)
+        return self
+
+    def __exit__(self, *exc):
+        if fcntl is not None:
+            fcntl.flock(self.fd, fcntl.LOCK_UN)
+        os.close(self.fd)
+
+
+def _locked_build(folder: Path, stem: str, key: str, cc: str, src: str, flags) -> tuple[Path, bool]:
+    """Under the entry's lock: check again (another process may have built it), else clean up and build."""
+    folder.mkdir(parents=True, exist_ok=True)
+    lib = folder / f"{stem}.so"
+    with _FolderLock(folder / f"{stem}.lock"):
+        why = check_entry(lib, key)
+        if why is None:
+            return lib, True                           # built meanwhile by another process or worker
+        _remove_stale_builds(folder, stem)
+        if why != "missing":
+            warnings.warn(f"symform: the cached library {lib} {why}; removed and rebuilt", CacheWarning,
+                          stacklevel=5)
+        for p in (lib, _record_path(lib)):
+            try:
+                p.unlink()
+            except FileNotFoundError:
+                pass
+        _build(cc, src, lib, flags, folder, key)
+        return lib, False
+
+
+def _remove_stale_builds(folder: Path, stem: str) -> None:
+    """Remove build folders of ``stem`` left by killed builds (the caller holds the entry's lock)."""
+    for stale in folder.glob(f"build-{stem}-*"):
+        shutil.rmtree(stale, ignore_errors=True)
+
+
+def _build(cc: str, src: str, lib: Path, flags, folder: Path, key: str) -> None:
+    """Compile ``src`` into ``lib`` (caller holds the entry's lock).
+
+    In a temporary folder of the cache; the library is flushed to disk, its record
+    (SHA-256, size, key) written atomically, then the library renamed into place and the
+    folder flushed: a kill at any point leaves no entry, or one that :func:`check_entry`
+    rejects, never one that loads damaged.
+    """
+    with tempfile.TemporaryDirectory(prefix=f"build-{lib.stem}-", dir=folder) as tmp:
         c_file = Path(tmp) / "fun.c"
         c_file.write_text(src)
         out = Path(tmp) / "fun.so"
@@ -204,9 +369,22 @@ def _build(cc: str, src: str, lib: Path, flags, folder: Path) -> None:
         except OSError as exc:
             raise NativeUnavailable(f"cannot run the compiler {cc}: {exc.strerror}") from None
         if proc.returncode != 0:
+            if "No space left on device" in proc.stderr:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), tmp)
             first = next((ln for ln in proc.stderr.splitlines() if "error" in ln), proc.stderr.strip()[:200])
             raise NativeUnavailable(f"the compiler failed on the generated C: {first.strip()[:200]}")
+        fd = os.open(out, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        sha, size = _sha256_of(out)
+        from .fileio import fsync_dir, write_text
+
+        write_text(_record_path(lib), json.dumps({"format": "symform-cache-entry", "key": key, "sha256": sha,
+                                                  "bytes": size, "compiler": cc, "flags": list(flags)}) + "\n")
         os.replace(out, lib)
+        fsync_dir(folder)
 
 
 # ---------------------------------------------------------------------- the loop in C

@@ -81,11 +81,25 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
     a run of it that diverges or leaves its envelope is reported there instead of stopping the
     report; the audit's along-the-trajectory checks, which concern the fault-free loop, are
     skipped. On Ctrl-C the metrics of the runs that finished are written to ``interrupted.json``
-    (the previous report files are left intact: every file is written atomically).
+    (the previous report files are left intact). The report is written to a folder beside
+    ``out`` and swapped in whole (:func:`symform.fileio.staged_dir`): a reader, a second report
+    writing the same folder, or a kill at any point sees the previous report or the new one,
+    never a mixture.
     """
+    from ..fileio import staged_dir
+
     say = progress or (lambda s: None)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    final = Path(out)
+    with staged_dir(final) as stage:
+        files = _build(scenario, stage, final, say, realisable, step_check_runs, verify, verify_points)
+    moved = lambda p: final / Path(p).relative_to(stage)          # noqa: E731 - the paths after the swap
+    files = ReportFiles(final, moved(files.markdown), moved(files.metrics), tuple(moved(f) for f in files.figures))
+    return files
+
+
+def _build(scenario: Scenario, out: Path, final: Path, say, realisable, step_check_runs, verify,
+           verify_points) -> ReportFiles:
+    """The body of :func:`build`, writing into ``out`` (the stage folder); ``final`` gets ``interrupted.json``."""
     t_start = time.perf_counter()
     sim = scenario.sim
     say(f"symform report: scenario {scenario.name!r}, {len(scenario.protocols)} protocols, "
@@ -104,7 +118,9 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
         except RunsInterrupted as exc:
             finished[key] = exc.finished
             exc.finished = {f"{k}/{n}": r for k, rs in finished.items() for n, r in rs.items()}
-            exc.kept = [str(_write(out / "interrupted.json", json.dumps(
+            from ..fileio import make_dir
+
+            exc.kept = [str(_write(make_dir(final) / "interrupted.json", json.dumps(
                 {"scenario": scenario.name, "interrupted": True, "note": "metrics of the runs that finished "
                  "before Ctrl-C; the other report files are those of the previous complete report, if any",
                  "stages": {k: _metrics_doc(rs) for k, rs in finished.items()}}, indent=1) + "\n"))]
@@ -173,7 +189,7 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
     from .html import write_html
 
     html_path = write_html(md_path)
-    say(f"wrote {md_path}, {html_path.name} and {metrics_path.name} in {time.perf_counter() - t_start:.0f} s")
+    say(f"wrote {final / md_path.name}, {html_path.name} and {metrics_path.name} in {time.perf_counter() - t_start:.0f} s")
     return ReportFiles(out, md_path, metrics_path, figs)
 
 
