@@ -22,7 +22,6 @@ QUICK_HORIZON = 0.5            # s
 
 def main(argv: list[str] | None = None) -> int:
     from symform import scenario
-    from symform.fileio import as_output_error
     from symform.report import faults
 
     p = argparse.ArgumentParser(prog="analysis/faults.py", description=__doc__.splitlines()[0])
@@ -48,17 +47,12 @@ def main(argv: list[str] | None = None) -> int:
     sources = {n: files[n].relative_to(root) if files[n].is_relative_to(root) else files[n] for n in names}
     backend = args.backend or ("vm" if args.quick else None)
     sampled = args.sampled or ("python" if args.quick else "auto")
-    try:
-        faults.build(scenarios, out, backend=backend, sources=sources,
-                     sampled_backend=None if sampled == "none" else sampled, progress=lambda s: print(s, flush=True))
-    except OSError as exc:                 # disk full, read-only, no permission: one line, exit 1
-        failed = as_output_error(exc)
-        if failed is None:
-            raise
-        print(f"analysis/faults.py: error: {failed}", file=sys.stderr)
-        return 1
+    faults.build(scenarios, out, backend=backend, sources=sources,
+                 sampled_backend=None if sampled == "none" else sampled, progress=lambda s: print(s, flush=True))
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from symform.fileio import run_main
+
+    sys.exit(run_main(main, prog="analysis/faults.py"))     # disk full, read-only: one line, exit 1

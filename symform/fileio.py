@@ -33,7 +33,7 @@ except ImportError:  # pragma: no cover - Windows: no lock (each rename is still
     fcntl = None
 
 __all__ = ["atomic_write", "write_text", "write_bytes", "OutputError", "as_output_error", "make_dir",
-           "fsync_dir", "staged_dir", "MACHINE_ERRNOS"]
+           "fsync_dir", "staged_dir", "run_main", "MACHINE_ERRNOS"]
 
 # the process's umask, read once: new files get the permissions open() would give them
 _UMASK = os.umask(0)
@@ -129,6 +129,24 @@ def as_output_error(exc: BaseException, path: str | Path | None = None, *, neede
     out = OutputError(exc.errno, exc.strerror or os.strerror(exc.errno), target, needed=needed,
                       free=_free_bytes(target.parent if path is not None else target), at_least=at_least)
     return out
+
+
+def run_main(main: Callable[[list[str] | None], int], argv: list[str] | None = None, *, prog: str) -> int:
+    """``main(argv)`` of a script; a machine fault (:func:`as_output_error`) prints one line and gives 1.
+
+    The command line's convention (0 ran, 1 failed while running, 2 bad input, 130
+    interrupted) for the scripts of ``analysis/``: ``sys.exit(run_main(main, prog=...))``.
+    """
+    import sys
+
+    try:
+        return int(main(argv) or 0)
+    except OSError as exc:
+        failed = as_output_error(exc)
+        if failed is None:
+            raise
+        print(f"{prog}: error: {failed}", file=sys.stderr, flush=True)
+        return 1
 
 
 def fsync_dir(folder: str | Path) -> None:
@@ -392,6 +410,7 @@ def staged_dir(target: str | Path) -> Iterator[Path]:
                     out.filename = str(out.path)
                 except ValueError:
                     pass
+                out.not_saved.append(f"every file of {target} (the folder is left as it was)")
                 if out is not exc:
                     raise out from None
         raise

@@ -138,6 +138,13 @@ elif mode == "compile":
     print(json.dumps({"cached": loop.info.cached, "key": loop.info.key, "lib": str(loop.info.library),
                       "Y": Y.tolist(), "warnings": [(w.category.__name__, str(w.message)) for w in rec]}),
           flush=True)
+elif mode == "result":
+    from symform.simulate import SimulationResult
+    r = SimulationResult.load(os.environ["RESULT_SRC"])
+    r.meta["saved_by"] = "the new save"
+    r.x[-1, 0] += 1.0                    # other arrays too: the npz differs from the previous one
+    r.save(os.environ["RESULT_DST"])
+    print("DONE", flush=True)
 elif mode == "folder":
     from symform import fileio
     tag = point.split(":")[0]
@@ -336,6 +343,36 @@ def test_kill_9_during_a_save_leaves_the_old_file_or_the_new_one(point, tmp_path
     assert temporaries(tmp_path) == []
 
 
+@pytest.mark.parametrize("point, file", [("before-rename", "npz"), ("after-rename", "npz"), ("after-rename", "json")])
+def test_kill_9_during_a_result_save_leaves_each_file_whole_and_the_pair_checked(point, file, tmp_path):
+    """SimulationResult.save writes two files: killed between them, load() says so; otherwise old or new."""
+    from symform import scenario
+    from symform.errors import ResultFileError
+    from symform.simulate import SimulationResult, simulate
+
+    res = simulate(scenario.loads(TINY).formation("COM"), dt=1e-3, horizon=0.02, sample_every=10, backend="vm")
+    res.meta["saved_by"] = "the old save"
+    res.save(tmp_path / "src")
+    res.save(tmp_path / "run")
+    old = {s: (tmp_path / f"run.{s}").read_bytes() for s in ("npz", "json")}
+    child = Child(tmp_path, "result", point, tmp_path / f"run.{file}", RESULT_SRC=tmp_path / "src",
+                  RESULT_DST=tmp_path / "run")
+    assert child.wait_at() == point
+    child.kill()
+    if point == "before-rename" and file == "npz":          # nothing renamed yet: the old pair, byte for byte
+        assert {s: (tmp_path / f"run.{s}").read_bytes() for s in ("npz", "json")} == old
+        assert SimulationResult.load(tmp_path / "run").meta["saved_by"] == "the old save"
+    elif file == "npz":                                      # the new npz beside the old json: detected
+        with pytest.raises(ResultFileError, match="different saves"):
+            SimulationResult.load(tmp_path / "run")
+    else:
+        assert SimulationResult.load(tmp_path / "run").meta["saved_by"] == "the new save"
+    Child(tmp_path, "result", "none", "-", RESULT_SRC=tmp_path / "src", RESULT_DST=tmp_path / "run").finish()
+    again = SimulationResult.load(tmp_path / "run")           # a rerun after the kill works
+    assert again.meta["saved_by"] == "the new save" and again.x[-1, 0] == res.x[-1, 0] + 1.0
+    assert temporaries(tmp_path) == []
+
+
 @needs_cc
 @pytest.mark.parametrize("point", ["compiled", "before-rename", "after-rename"])
 def test_kill_9_during_a_compile_then_a_rerun_works(point, tmp_path):
@@ -452,6 +489,20 @@ def test_simulate_on_a_full_disk_says_what_was_saved_and_exits_1(tmp_path):
             subprocess.run(["umount", "-l", str(disk)], check=False)
 
 
+def test_symform_warnings_are_one_line_without_source(tmp_path, monkeypatch, capsys):
+    """The issue's stray `run_protocols(sc, ...)` line: a symform warning (here the VM fallback) prints one line."""
+    from symform import cli, simulate as sim_mod
+
+    monkeypatch.setenv("SYMFORM_CC", "no-such-compiler-symform")
+    monkeypatch.setattr(native, "_COMPILER", {})
+    monkeypatch.setattr(sim_mod, "_WARNED", set())
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY)
+    assert cli.main(["simulate", "--config", str(cfg), "--out", str(tmp_path / "out"), "--protocol", "COM"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("symform simulate: warning: symform: compiled path unavailable"), err
+
+
 WRITERS = ["simulate", "report", "codegen", "analysis/faults"]
 
 
@@ -473,7 +524,8 @@ def _run_writer(writer: str, out: Path, capsys) -> tuple[int, str]:
             import faults as faults_script
         finally:
             sys.path.pop(0)
-        rc = faults_script.main(["--quick", "--sampled", "none", "--out", str(out), "link_loss"])
+        rc = fileio.run_main(faults_script.main, ["--quick", "--sampled", "none", "--out", str(out), "link_loss"],
+                             prog="analysis/faults.py")
     return rc, capsys.readouterr().err
 
 
