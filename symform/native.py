@@ -8,17 +8,25 @@
    library is stored under that hash in the cache folder, so a second run - in this
    process, in another process, or tomorrow - loads it without compiling again;
 3. otherwise gcc builds it with :data:`FLAGS` (``-O3``, never ``-ffast-math``, which lets the
-   compiler delete NaN checks: TRAPS.md) into a temporary file that is renamed into place,
-   so concurrent processes never load a half-written library;
-4. the library is loaded with :func:`casadi.external` under the function's own name
-   (``F.name()``: ``mapaccum`` renames what it builds, TRAPS.md).
+   compiler delete NaN checks) in a temporary folder of the cache, under a lock on the entry
+   (``<key>.lock``: two processes or Dask workers build it once, the other waits and loads
+   it); the library is flushed to disk, its record ``<key>.so.json`` (SHA-256, size, key)
+   written, then the library renamed into place;
+4. before it is loaded, the library's SHA-256 and size are checked against that record: a
+   truncated or overwritten entry (a partial copy, a full disk, a shared network cache)
+   would otherwise crash the process with a Bus error inside ``dlopen``; it is removed and
+   rebuilt instead, with one :class:`CacheWarning`;
+5. the library is loaded with :func:`casadi.external` under the function's own name
+   (``F.name()``: ``f.mapaccum('name', n)`` does not keep the name it is given in CasADi 3.8).
 
 Where no compiler is found, or compiling fails, :func:`compile_function` raises
 :class:`NativeUnavailable` with a one-line reason; :func:`symform.simulate.simulate` then
 falls back to CasADi's virtual machine and says so once.
 
 The cache folder is ``$SYMFORM_CACHE`` if set, else ``$XDG_CACHE_HOME/symform``, else
-``~/.cache/symform``. Deleting it is always safe. ``SYMFORM_CC`` names another compiler.
+``~/.cache/symform``; when it cannot be written (read-only, full, not a folder) a private
+temporary folder is used for the rest of the process, with one :class:`CacheWarning`.
+Deleting the cache is always safe. ``SYMFORM_CC`` names another compiler.
 """
 from __future__ import annotations
 
@@ -50,8 +58,8 @@ __all__ = ["FLAGS", "NativeUnavailable", "BuildInfo", "NativeLoop", "cache_dir",
            "compile_function", "compile_loop", "clear_memory_cache", "CacheWarning", "check_entry"]
 
 #: gcc flags of the compiled path. ``-fPIC`` is required for a shared library and slows
-#: flat generated code (helpers stop inlining); ``-fno-semantic-interposition`` recovers
-#: most of it (TRAPS.md). No ``-ffast-math``: it deletes NaN checks. ``-ffp-contract=off``:
+#: flat generated code (helpers stop inlining: ~1.4x measured on this project's closed
+#: loop); ``-fno-semantic-interposition`` recovers most of it. No ``-ffast-math``: it deletes NaN checks. ``-ffp-contract=off``:
 #: no fused multiply-adds the virtual machine would not do either (gcc contracts by default
 #: where the target has FMA, e.g. aarch64), so both paths round alike on every platform.
 FLAGS = ("-O3", "-ffp-contract=off", "-shared", "-fPIC", "-fno-semantic-interposition")
@@ -242,7 +250,8 @@ def check_entry(lib: str | Path, key: str | None = None) -> str | None:
         want_sha, want_size = str(doc["sha256"]), int(doc["bytes"])
         want_key = doc.get("key")
     except FileNotFoundError:
-        return "missing" if not lib.exists() else "has no build record (checksum) beside it"
+        return "missing" if not lib.exists() else ("has no build record (checksum) beside it "
+                                                   "(written by an older symform, or damaged)")
     except (OSError, ValueError, KeyError, TypeError) as exc:
         return f"has an unreadable build record {rec.name} ({type(exc).__name__})"
     if key is not None and want_key != key:
