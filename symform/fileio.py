@@ -207,12 +207,13 @@ def atomic_write(path: str | Path, write: Callable[[IO], None], *, binary: bool 
         left as it was and no temporary file remains.
     """
     path = Path(path)
-    tmp = None
+    tmp = lock_fd = None
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         if fcntl is not None:
             fcntl.flock(fd, fcntl.LOCK_EX)      # ours while we live: marks the temporary file as not stale
-            _remove_stale_temporaries(path, tmp)
+            lock_fd = os.dup(fd)                # holds the lock until the rename is done
+            _remove_stale_temporaries(path.parent, tmp)
         with (os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", encoding=encoding, newline="")) as fh:
             write(fh)
             fh.flush()
@@ -221,6 +222,9 @@ def atomic_write(path: str | Path, write: Callable[[IO], None], *, binary: bool 
         os.replace(tmp, path)
         tmp = None
     except BaseException as exc:
+        if lock_fd is not None:
+            os.close(lock_fd)
+            lock_fd = None
         written = None
         if tmp is not None:
             try:
@@ -235,39 +239,47 @@ def atomic_write(path: str | Path, write: Callable[[IO], None], *, binary: bool 
         if out is not None and out is not exc:
             raise out from None
         raise
+    if lock_fd is not None:
+        os.close(lock_fd)
     fsync_dir(path.parent)
     return path
 
 
-def _remove_stale_temporaries(path: Path, mine: str) -> None:
-    """Remove temporary files of ``path`` left by killed writers (non-empty, and nobody holds their lock).
+_CLEANED: set[str] = set()
 
-    A live writer locks its temporary file right after creating it, before writing anything,
-    so a temporary file that is empty may be a writer between those two steps: it is left.
+
+def _remove_stale_temporaries(folder: Path, mine: str) -> None:
+    """Remove temporary files left in ``folder`` by killed writers (once per folder and process).
+
+    A temporary file is stale when it is not empty and nobody holds its lock: a live writer
+    locks its temporary file right after creating it, before writing anything, and keeps the
+    lock until the file is renamed, so an empty one may be a writer between those two steps
+    and is left.
     """
-    for stale in path.parent.glob(f".{glob_escape(path.name)}.*.tmp"):
-        if str(stale) == mine:
+    key = str(folder.resolve())
+    if key in _CLEANED:
+        return
+    _CLEANED.add(key)
+    try:
+        entries = [e for e in os.scandir(folder) if e.name.startswith(".") and e.name.endswith(".tmp")]
+    except OSError:
+        return
+    for entry in entries:
+        if entry.path == mine or not entry.is_file(follow_symlinks=False):
             continue
         try:
-            fd = os.open(stale, os.O_RDONLY)
+            fd = os.open(entry.path, os.O_RDONLY)
         except OSError:
             continue
         try:
             if os.fstat(fd).st_size == 0:
                 continue
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            os.unlink(stale)
+            os.unlink(entry.path)
         except OSError:
             pass                                # held by a live writer, or already gone
         finally:
             os.close(fd)
-
-
-def glob_escape(name: str) -> str:
-    """``name`` with glob's special characters escaped."""
-    import glob
-
-    return glob.escape(name)
 
 
 def write_text(path: str | Path, text: str, encoding: str = "utf-8") -> Path:
@@ -359,6 +371,8 @@ def staged_dir(target: str | Path) -> Iterator[Path]:
     ``target`` left as it was; an :class:`OutputError` names the path in ``target``.
     """
     target = Path(target)
+    if target.is_symlink():                              # swap the folder it points to, not the link
+        target = target.resolve()
     parent = make_dir(target.parent if str(target.parent) else Path("."))
     if target.exists() and not target.is_dir():
         raise NotADirectoryError(errno.ENOTDIR, "expected a folder, received an existing file", str(target))

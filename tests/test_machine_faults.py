@@ -145,6 +145,13 @@ elif mode == "result":
     r.x[-1, 0] += 1.0                    # other arrays too: the npz differs from the previous one
     r.save(os.environ["RESULT_DST"])
     print("DONE", flush=True)
+elif mode == "many":
+    from symform import fileio
+    if point == "barrier":
+        block(point)
+    for k in range(200):
+        fileio.write_bytes(target, (os.environ["TAG"] * 1000).encode())
+    print("DONE", flush=True)
 elif mode == "folder":
     from symform import fileio
     tag = point.split(":")[0]
@@ -341,6 +348,20 @@ def test_kill_9_during_a_save_leaves_the_old_file_or_the_new_one(point, tmp_path
     # a rerun after the kill works, and clears the killed writer's temporary file
     Child(tmp_path, "file", "none", target).finish()
     assert target.read_bytes() == new
+    assert temporaries(tmp_path) == []
+
+
+def test_two_processes_writing_one_file_both_succeed_and_leave_one_whole_file(tmp_path):
+    """200 writes each of the same file from two processes released together: no failure, no mixture, no leftovers."""
+    target = tmp_path / "shared.txt"
+    kids = [Child(tmp_path, "many", "barrier", target, TAG=tag) for tag in "AB"]
+    for k in kids:
+        assert k.wait_at() == "barrier"
+    for k in kids:
+        k.go()
+    for k in kids:
+        k.finish()
+    assert target.read_text() in ("A" * 1000, "B" * 1000)
     assert temporaries(tmp_path) == []
 
 
