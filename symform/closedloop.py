@@ -24,6 +24,9 @@ evaluated with stale values:
   residual, which the simulator checks. With ``r >= 1`` we refuse with
   :class:`~symform.errors.AlgebraicLoopError`.
 
+The solvers (levels, sweeps, the contraction rate) are :mod:`symform.coupling`; the closed loop
+uses them for the fault-free graph and, on the union of a fault schedule's graphs, for faults.
+
 Speed
 -----
 The per-drone kernel (:meth:`Formation.drone_kernel`) is the law's SX with the parameters
@@ -37,19 +40,20 @@ that an integrator's stages pass them along without formation-wide copies
 """
 from __future__ import annotations
 
-import math
-
 import casadi as ca
 import numpy as np
 
-from .errors import AlgebraicLoopError, ParameterError, ProblemList, Text, real_array
+from .coupling import (LevelBlocks, LevelPlan, columns, dense_times_sparse, edge_consistency, jacobi_plan,
+                       jacobi_sweeps, levels_of, sparse_constant)
+from .errors import ParameterError, ProblemList, Text, real_array
 from .graph import Topology
 from .law import DroneLaw, Gains, LawConfig, SIGNALS
-from .layout import AXES, Block, FormationLayout
+from .layout import AXES, Block, FormationLayout, nonzeros
 from .model import Disturbance, DroneParams, Leader
 from .observer import DifferentiatorConfig
+from .options import OmegaDot
 
-__all__ = ["Formation", "SIGNAL_BLOCK", "SHARED_SIGNALS", "FAULT_SIGNAL_BLOCK"]
+__all__ = ["Formation", "SIGNAL_BLOCK", "SHARED_SIGNALS", "FAULT_SIGNAL_BLOCK", "edge_consistency"]
 
 #: Per-drone output signals of the closed loop: the law's signals plus the two errors the
 #: paper's tables use.
@@ -72,8 +76,6 @@ SHARED_SIGNALS = Block([
 #: Per-drone signals of a formation with faults: :data:`SIGNAL_BLOCK` and :data:`symform.faults.FAULT_SIGNALS`.
 FAULT_SIGNAL_BLOCK = _fault_signal_block()
 
-FIXED_POINT_TOL = 1e-15
-MAX_SWEEPS = 2000
 
 
 class Formation:
@@ -140,21 +142,18 @@ class Formation:
             self.law.param_vector(self.drones[i], self.gains[i], topology.in_degree[i], topology.pinning[i])
             for i in range(n)])
         self.faults = _schedule(faults, topology)
-        if self.faults is not None:
-            self._init_faults()
-            return
-        self.signal_layout = FormationLayout(SIGNAL_BLOCK, n, SHARED_SIGNALS)
-        self.sweeps, self.contraction = self._loop_plan()
-        if self.sweeps == 0:
-            self.loop_method = "none"
-        elif self.topology.is_acyclic:
-            self.loop_method = "levels"
+        if self.faults is None:
+            self.signal_layout = FormationLayout(SIGNAL_BLOCK, n, SHARED_SIGNALS)
+            self.sweeps, self.contraction = self._loop_plan()
+            self.loop_method = ("none" if self.sweeps == 0 else "levels" if topology.is_acyclic else "jacobi")
+            self._kernels = self._drone_functions()
+            self._plan = LevelPlan(self)
         else:
-            self.loop_method = "jacobi"
-        self._kernels = self._drone_functions()
-        self._plan = _LevelPlan(self)
+            self._init_faults()
         self.rhs = self._build_rhs(signals=True)
         self.rhs_xdot = self._build_rhs(signals=False)
+        if self.faults is not None:
+            self.faults.warn_unreachable()
 
     # ------------------------------------------------------------------
     @property
@@ -164,32 +163,13 @@ class Formation:
     def _loop_plan(self) -> tuple[int, float]:
         """Number of Jacobi sweeps for the neighbour-acceleration loop, and its contraction rate."""
         topo = self.topology
-        if self.config.omega_dot == "none" or not np.any(topo.adjacency > 0):
+        if not OmegaDot(self.config.omega_dot).couples or not np.any(topo.adjacency > 0):
             return 0, 0.0
         if topo.is_acyclic:
             return topo.longest_path, 0.0
-        # |g_ik| a_ij |G_jk| per axis k; g = dU/ds_domega from the law itself.
-        P = self.param_matrix
-        g = np.abs(np.array(self.law.u_affine.map(self.n)(
-            np.zeros((self.layout.block.size, self.n)), np.zeros((9, self.n)),
-            np.zeros((9, self.n)), P)[1]))
-        J = P[self.law.params.slice("inertia"), :]
-        r = 0.0
-        for k in range(3):
-            M = g[k][:, None] * topo.adjacency * (1.0 / J[k])[None, :]
-            r = max(r, float(np.max(np.abs(np.linalg.eigvals(M)))))
-        if r >= 1.0 - 1e-12:
-            raise AlgebraicLoopError(
-                f"the neighbour-acceleration coupling U = q + g A (F + D + G sat(U)) around the cycle "
-                f"{' → '.join(map(str, topo.cycle()))} is not a contraction (spectral radius {r:.4g} >= 1), "
-                f"so Omega_id' cannot be formed from the same-instant accelerations in mode "
-                f"{self.config.omega_dot!r}; use omega_dot = 'none', or a graph without this cycle")
-        sweeps = int(math.ceil(math.log(FIXED_POINT_TOL) / math.log(max(r, 1e-300)))) + 2
-        if sweeps > MAX_SWEEPS:
-            raise AlgebraicLoopError(
-                f"the neighbour-acceleration loop on cycle {' → '.join(map(str, topo.cycle()))} contracts "
-                f"too slowly (spectral radius {r:.6f}: {sweeps} sweeps needed, at most {MAX_SWEEPS} allowed)")
-        return sweeps, r
+        where = "around the cycle " + " → ".join(map(str, topo.cycle()))
+        return jacobi_plan(self.law, [(self.param_matrix, topo.adjacency, np.ones((self.n, 3)))],
+                           self.config.omega_dot, where)
 
     def _drone_functions(self):
         """Per-drone SX functions ``(x, s_to, s_domega, leader, p, t) -> ...`` for the mapped formation.
@@ -222,12 +202,7 @@ class Formation:
         d = self.disturbance.function()(xs[st.slice("theta")], xs[st.slice("omega")], t)
         names = ["xdot", "accel", "f", "g"] + [f.name for f in law.signals]
         e = dict(zip(names, law.function(names)(xs, ca.vertcat(s_to, s_do), ld, p, d)))
-        if self.config.omega_dot == "exact":
-            tx = e["accel"]                                     # F + G sat(U) + D
-        elif self.config.omega_dot == "estimated":
-            tx = e["f"] + e["g"] * e["u_sat"] + e["d_hat"]      # F + G sat(U) + D^
-        else:
-            tx = ca.SX.zeros(3)
+        tx = OmegaDot(self.config.omega_dot).transmitted(e["accel"], e["f"], e["g"], e["u_sat"], e["d_hat"])
         e["track_err"] = xs[st.slice("theta")] - ld[law.LEADER.slice("theta0")]
         e["consistency"] = ca.SX.sym("consistency")
         sig = ca.vertcat(*[e[f.name] for f in SIGNAL_BLOCK])
@@ -237,18 +212,6 @@ class Formation:
         full = ca.Function("drone_full", ins + [e["consistency"]], [e["xdot"], tx, sig],
                            names_in + ["consistency"], ["xdot", "tx", "signals"], opts)
         return light, full
-
-    def _levels(self) -> list[np.ndarray]:
-        """Drones grouped by depth in the follower graph (acyclic graphs), or one group."""
-        topo = self.topology
-        if self.sweeps == 0:
-            return [np.arange(self.n)]
-        level = np.zeros(self.n, dtype=int)
-        for i in topo.topological_order:
-            nb = topo.in_neighbours(i)
-            if nb:
-                level[i] = 1 + max(level[j] for j in nb)
-        return [np.nonzero(level == k)[0] for k in range(level.max() + 1)]
 
     def drone_kernel(self, signals: bool = False) -> ca.Function:
         """The per-drone SX kernel that :meth:`couple` maps over the drones.
@@ -307,7 +270,7 @@ class Formation:
             TO = ca.horzcat(*[B[th.start:om.stop, :] for B in Xb])
         else:                                                # pragma: no cover - layout keeps them adjacent
             TO = ca.horzcat(*[ca.vertcat(B[th, :], B[om, :]) for B in Xb])
-        S = _dense_times_sparse(TO, plan.A.T)                # [s_theta; s_omega], 6 x N, level order
+        S = dense_times_sparse(TO, plan.A.T)                # [s_theta; s_omega], 6 x N, level order
         th0, dth0, ddth0 = self.leader.function()(t)
         lead = ca.vertcat(th0, dth0, ddth0)
         kern, hoist = self._hoisted(kernel)
@@ -322,9 +285,12 @@ class Formation:
             return f(Xb[k], Sk, s_do, lead, ca.DM(plan.P[:, a:b]), t, *shared, *[e[k] for e in extra_b])
 
         if self.loop_method == "jacobi":
-            outs = self._jacobi(Xb[0], S, t, lambda s_do: mapped(0, s_do))
-            residual = outs.pop()
-            parts = [outs]
+            X0 = Xb[0]
+            q, g = self.law.u_affine.map(self.n)(X0, ca.vertcat(S, ca.MX.zeros(3, self.n)),
+                                                 ca.repmat(lead, 1, self.n), ca.DM(self.param_matrix))
+            s_do, residual = self._jacobi(q, g, X0, X0[self.law.state.slice("omega"), :], t,
+                                          sparse_constant(self.topology.adjacency.T))
+            parts = [list(mapped(0, s_do))]
         else:
             residual = ca.MX(0)
             parts, txs = [], []
@@ -332,7 +298,7 @@ class Formation:
                 m = plan.offsets[k + 1] - plan.offsets[k]
                 s_domega = ca.MX(ca.DM.zeros(3, m))
                 for j, sub in plan.blocks[k]:
-                    s_domega = _dense_times_sparse(txs[j], sub.T, s_domega)
+                    s_domega = dense_times_sparse(txs[j], sub.T, s_domega)
                 outs = mapped(k, s_domega)
                 parts.append(outs)
                 txs.append(outs[1])
@@ -381,7 +347,7 @@ class Formation:
             return LevelBlocks([M])
         out = []
         for idx in plan.levels:
-            cols = _columns(idx, self.n)
+            cols = columns(idx, self.n)
             out.append(M if cols is None else M[:, cols])
         return LevelBlocks(out)
 
@@ -394,49 +360,61 @@ class Formation:
         """The formation's right-hand side: :meth:`drone_kernel` coupled by :meth:`couple`.
 
         With ``signals`` the function is ``(x, t) -> (xdot, signals)``, else ``(x, t) -> xdot``
-        (what the inner RK stages need).
+        (what the inner RK stages need). With faults it is the continuous-time view, coupled by
+        :meth:`fault_couple`: the graph, weights and effectiveness in force at ``t`` (selected by
+        time), no noise and no delay (they live in the fixed step of :mod:`symform.simulate`), an
+        isolated drone holding its current attitude; the simulation does not use it, it serves
+        checks and plots.
         """
         lay, n = self.layout, self.n
         x = ca.MX.sym("x", lay.size)
         t = ca.MX.sym("t")
         X = ca.reshape(x, lay.block.size, n)
-        if not signals:
-            xdot = self.couple(self.drone_kernel(False), X, t)[0]
-            return ca.Function("formation_xdot", [x, t], [ca.reshape(xdot, -1, 1)], ["x", "t"], ["xdot"])
         theta = X[self.law.state.slice("theta"), :]
-        xdot, _, sig, residual = self.couple(self.drone_kernel(True), X, t, [self.consistency(theta)])
+        if self.faults is None:
+            name = "formation"
+            couple = lambda kernel, extra: self.couple(kernel, X, t, extra)   # noqa: E731
+            consistency = lambda: self.consistency(theta)                   # noqa: E731
+        else:
+            from .faults import step_values_at_time
+
+            name, sv = "formation_fault", step_values_at_time(self.faults, t)
+            couple = lambda kernel, extra: self.fault_couple(kernel, X, t, sv, extra=extra)  # noqa: E731
+            consistency = lambda: self.consistency(theta, sv["w_int"])                # noqa: E731
+        if not signals:
+            xdot = couple(self.drone_kernel(False), ())[0]
+            return ca.Function(name + "_xdot", [x, t], [ca.reshape(xdot, -1, 1)], ["x", "t"], ["xdot"])
+        xdot, _, sig, residual = couple(self.drone_kernel(True), [consistency()])
         th0, dth0, _ = self.leader.function()(t)
         sig = ca.vertcat(ca.reshape(sig, -1, 1), th0, dth0, residual)
-        return ca.Function("formation_rhs", [x, t], [ca.reshape(xdot, -1, 1), sig], ["x", "t"], ["xdot", "signals"])
+        return ca.Function(name + "_rhs", [x, t], [ca.reshape(xdot, -1, 1), sig], ["x", "t"], ["xdot", "signals"])
 
-    def _jacobi(self, X, S, t, mapped):
-        """Graphs with cycles: Jacobi sweeps on ``U = q + g s_domega(U)`` (see module docstring)."""
-        law, n = self.law, self.n
-        rows = lambda name: law.state.slice(name)  # noqa: E731
-        theta, omega = X[rows("theta"), :], X[rows("omega"), :]
-        AT = _sparse(self.topology.adjacency.T)
-        pr = lambda name: self.param_matrix[law.params.slice(name), :]  # noqa: E731
-        G = ca.DM(1.0 / pr("inertia"))
-        lo, hi = ca.DM(pr("u_lower")), ca.DM(pr("u_upper"))
-        zeros3 = ca.MX.zeros(3, n)
-        th0, dth0, ddth0 = self.leader.function()(t)
-        leadn = ca.repmat(ca.vertcat(th0, dth0, ddth0), 1, n)
-        q, g = law.u_affine.map(n)(X, ca.vertcat(S, zeros3), leadn, ca.DM(self.param_matrix))
-        if self.config.omega_dot == "exact":
-            d_tx = self.disturbance.function().map(n)(theta, omega, ca.repmat(t, 1, n))
-        elif self.config.observer:
-            d_tx = X[rows("d_hat"), :]
-        else:
-            d_tx = zeros3
-        base = _coriolis_matrix(omega, pr("inertia")) + d_tx
-        s_domega, residual = _jacobi(q, g, base, G, lo, hi, AT, self.sweeps)
-        outs = list(mapped(ca.densify(s_domega)))
-        return outs + [residual]
+    def _jacobi(self, q, g, X, omega_m, t, WT, eff=None):
+        """Graphs with cycles: Jacobi sweeps on ``U = q + g s_domega(U)`` (module docstring).
+
+        ``q``, ``g`` the law's affine form at the measured state, ``X`` the true states, ``omega_m``
+        the measured rates, ``WT`` the transposed weights, ``eff`` (3 x N) the actuator
+        effectiveness the plant applies (faults). Returns ``(s_domega, residual)``.
+        """
+        n, st = self.n, self.law.state
+        pr = lambda name: self.param_matrix[self.law.params.slice(name), :]  # noqa: E731
+        J = pr("inertia")
+        theta, omega = X[st.slice("theta"), :], X[st.slice("omega"), :]
+        if OmegaDot(self.config.omega_dot).true_disturbance:      # what the neighbour's plant does
+            d = self.disturbance.function().map(n)(theta, omega, ca.repmat(t, 1, n))
+            base = _coriolis_matrix(omega, J) + d
+            G = ca.DM(1.0 / J) if eff is None else ca.DM(1.0 / J) * eff
+        else:                                                       # what it computes
+            d_hat = X[st.slice("d_hat"), :] if self.config.observer else ca.MX.zeros(3, n)
+            base = _coriolis_matrix(omega_m, J) + d_hat
+            G = ca.DM(1.0 / J)
+        s_domega, residual = jacobi_sweeps(q, g, base, G, ca.DM(pr("u_lower")), ca.DM(pr("u_upper")), WT, self.sweeps)
+        return ca.densify(s_domega), residual
 
 
     # ------------------------------------------------------------------ faults
     def _init_faults(self) -> None:
-        """The fault-time pieces: signal layout, kernels, the loop plan on the union graph, the rhs."""
+        """The fault-time pieces: signal layout, kernels, the loop plan on the union graph."""
         from . import faults as fl
 
         n, sch = self.n, self.faults
@@ -450,20 +428,19 @@ class Formation:
         self.fault_param_rows = np.array([r for r in varying if r not in fixed], dtype=int)
         self._kernels = (fl.fault_kernel(self, False), fl.fault_kernel(self, True))
         # how the same-instant loop is solved without a delay (the continuous view uses it with one)
-        if self.config.omega_dot == "none" or not np.any(sch.union):
+        if not OmegaDot(self.config.omega_dot).couples or not np.any(sch.union):
             self._coupling, self.sweeps, self.contraction = "none", 0, 0.0
         elif sch.union_is_acyclic:
-            self._fault_levels = _levels_of(sch.union)
+            self._fault_levels = levels_of(sch.union)
             self._coupling, self.sweeps, self.contraction = "levels", len(self._fault_levels) - 1, 0.0
         else:
             self._coupling = "jacobi"
-            self.sweeps, self.contraction = self._fault_jacobi_plan()
+            self.sweeps, self.contraction = jacobi_plan(
+                self.law, [(self._mode_params(m), m.adjacency, m.effectiveness) for m in sch.modes],
+                self.config.omega_dot, "on the fault schedule's graphs")
         self.loop_method = "delayed" if (sch.delay is not None and self._coupling != "none") else self._coupling
         if self.loop_method == "delayed":
             self.sweeps = 0
-        self.rhs = self._fault_rhs(signals=True)
-        self.rhs_xdot = self._fault_rhs(signals=False)
-        sch.warn_unreachable()
 
     def _mode_params(self, mode) -> np.ndarray:
         """:attr:`param_matrix` with a mode's ``deg`` and ``b`` (``b := 1`` for isolated drones)."""
@@ -474,29 +451,6 @@ class Formation:
         P[pr.slice("deg"), :] = mode.in_degree
         P[pr.slice("b"), :] = b
         return P
-
-    def _fault_jacobi_plan(self) -> tuple[int, float]:
-        """Jacobi sweeps on a cyclic union graph: the worst contraction rate over the schedule's modes."""
-        n, law = self.n, self.law
-        r = 0.0
-        for mode in self.faults.modes:
-            P = self._mode_params(mode)
-            g = np.abs(np.array(law.u_affine.map(n)(np.zeros((law.state.size, n)), np.zeros((9, n)),
-                                                    np.zeros((9, n)), P)[1]))
-            J = P[law.params.slice("inertia"), :]
-            for k in range(3):
-                M = g[k][:, None] * mode.adjacency * (mode.effectiveness[:, k] / J[k])[None, :]
-                r = max(r, float(np.max(np.abs(np.linalg.eigvals(M)))))
-        if r >= 1.0 - 1e-12:
-            raise AlgebraicLoopError(
-                f"the neighbour-acceleration coupling on the fault schedule's graphs is not a contraction "
-                f"(spectral radius {r:.4g} >= 1 in some mode), so Omega_id' cannot be formed from the same-instant "
-                f"accelerations in mode {self.config.omega_dot!r}; use omega_dot = 'none', or graphs without cycles")
-        sweeps = int(math.ceil(math.log(FIXED_POINT_TOL) / math.log(max(r, 1e-300)))) + 2
-        if sweeps > MAX_SWEEPS:
-            raise AlgebraicLoopError(f"the neighbour-acceleration loop of the fault schedule contracts too slowly "
-                                     f"(spectral radius {r:.6f}: {sweeps} sweeps needed, at most {MAX_SWEEPS})")
-        return sweeps, r
 
     def fault_couple(self, kernel: ca.Function, X, t, sv: dict, noise=None, hold=None, delayed=None,
                      extra=()) -> list:
@@ -602,57 +556,7 @@ class Formation:
         leadn = ca.repmat(lead, 1, n)
         lead_eff = ca.if_else(ca.repmat(iso, 9, 1), ca.vertcat(hold, ca.MX.zeros(6, n)), leadn)
         q, g = law.u_affine.map(n)(Xm, ca.vertcat(S, ca.MX.zeros(3, n)), lead_eff, P)
-        J = self.param_matrix[pr.slice("inertia"), :]
-        lo = ca.DM(self.param_matrix[pr.slice("u_lower"), :])
-        hi = ca.DM(self.param_matrix[pr.slice("u_upper"), :])
-        theta, omega = X[st.slice("theta"), :], X[st.slice("omega"), :]
-        if self.config.omega_dot == "exact":
-            d = self.disturbance.function().map(n)(theta, omega, ca.repmat(t, 1, n))
-            base = _coriolis_matrix(omega, J) + d
-            G = ca.DM(1.0 / J) * sv["eff"]
-        else:
-            d_hat = X[st.slice("d_hat"), :] if self.config.observer else ca.MX.zeros(3, n)
-            base = _coriolis_matrix(Xm[st.slice("omega"), :], J) + d_hat
-            G = ca.DM(1.0 / J)
-        s_domega, residual = _jacobi(q, g, base, G, lo, hi, WT, self.sweeps)
-        return ca.densify(s_domega), residual
-
-    def fault_consistency(self, theta, w_int):
-        """Consistency error on the *intended* graph (switches, no link losses) with weights ``w_int``.
-
-        ``sqrt(sum_j abar_ij(t) |Theta_i - Theta_j|^2)``, true attitudes ``theta`` (3 x N); a lost
-        link does not remove the disagreement across it from the metric. Returns shape (1, N).
-        """
-        from .faults import _nz
-
-        n = self.n
-        r, c = _nz(self.faults.union_intended)
-        return _edge_consistency(theta, r, c, n, w_int)
-
-    def _fault_rhs(self, signals: bool) -> ca.Function:
-        """The continuous-time view ``(x, t) -> (xdot[, signals])`` of a formation with faults.
-
-        The graph, weights and effectiveness in force at ``t`` (selected by time); no noise and no
-        delay (they live in the fixed step of :mod:`symform.simulate`); an isolated drone holds
-        its current attitude. The simulation does not use it; it serves checks and plots.
-        """
-        from .faults import step_values_at_time
-
-        lay, n = self.layout, self.n
-        x = ca.MX.sym("x", lay.size)
-        t = ca.MX.sym("t")
-        X = ca.reshape(x, lay.block.size, n)
-        sv = step_values_at_time(self.faults, t)
-        if not signals:
-            xdot = self.fault_couple(self.drone_kernel(False), X, t, sv)[0]
-            return ca.Function("formation_fault_xdot", [x, t], [ca.reshape(xdot, -1, 1)], ["x", "t"], ["xdot"])
-        theta = X[self.law.state.slice("theta"), :]
-        xdot, _, sig, residual = self.fault_couple(self.drone_kernel(True), X, t, sv,
-                                                   extra=[self.fault_consistency(theta, sv["w_int"])])
-        th0, dth0, _ = self.leader.function()(t)
-        sig = ca.vertcat(ca.reshape(sig, -1, 1), th0, dth0, residual)
-        return ca.Function("formation_fault_rhs", [x, t], [ca.reshape(xdot, -1, 1), sig],
-                           ["x", "t"], ["xdot", "signals"])
+        return self._jacobi(q, g, X, Xm[st.slice("omega"), :], t, WT, sv["eff"])
 
     def start_signals(self, x0) -> np.ndarray:
         """The signals at ``t = 0`` as the first simulation step computes them (faults included).
@@ -676,20 +580,26 @@ class Formation:
         if self.faults.delay is not None:
             delayed = ca.vertcat(theta, omega, ca.MX.zeros(3, n))
         outs = self.fault_couple(self.drone_kernel(True), X, t, sv, Z, None, delayed,
-                                 extra=[self.fault_consistency(theta, sv["w_int"])])
+                                 extra=[self.consistency(theta, sv["w_int"])])
         th0, dth0, _ = self.leader.function()(t)
         sig = ca.vertcat(ca.reshape(outs[2], -1, 1), th0, dth0, outs[-1])
         return np.array(ca.Function("start_signals", [x], [sig])(x0)).ravel()
 
 
-    def consistency(self, theta):
+    def consistency(self, theta, w_int=None):
         """``sqrt(sum_j a_ij |Theta_i - Theta_j|^2)`` per drone, edge by edge (no cancellation).
 
-        ``theta``: CasADi MX, shape (3, N), one column per drone; returns shape (1, N), dense.
+        ``theta``: CasADi MX, shape (3, N), true attitudes, one column per drone; returns shape
+        (1, N), dense. With faults the weights are ``w_int``, those of the *intended* graph in
+        force (switches, no link losses: a lost link does not remove the disagreement across it
+        from the metric), on the nonzeros of the schedule's ``union_intended``.
         """
+        if self.faults is not None:
+            r, c = nonzeros(self.faults.union_intended)
+            return edge_consistency(theta, r, c, self.n, w_int)
         A = self.topology.adjacency
         ii, jj = np.nonzero(A)
-        return _edge_consistency(theta, ii, jj, self.n, A[ii, jj])
+        return edge_consistency(theta, ii, jj, self.n, A[ii, jj])
 
     # ------------------------------------------------------------------
     def initial_state(self, theta, omega, t0: float = 0.0) -> np.ndarray:
@@ -738,105 +648,6 @@ def _coriolis_matrix(omega, inertia: np.ndarray):
     return f.map(omega.shape[1])(omega, ca.DM(inertia))
 
 
-class LevelBlocks(tuple):
-    """Per-drone matrices split by level (:meth:`Formation.couple`): one matrix per level,
-    columns in level order. A tuple, tagged so that ``couple`` knows not to split it again."""
-
-
-class _LevelPlan:
-    """The level structure :meth:`Formation.couple` evaluates in (computed once).
-
-    ``levels``: drone indices per level (one level without a loop, or with cycles: Jacobi);
-    ``order``: the drones in level order, ``inverse`` its inverse permutation, ``identity``
-    when level order is drone order; ``offsets``: where each level starts in level order;
-    ``A``: the adjacency in level order; ``P``: the varying parameter rows in level order;
-    ``blocks[k]``: ``(j, A[level k, level j])`` for the lower levels j that level k receives from.
-    """
-
-    def __init__(self, formation):
-        n = formation.n
-        if formation.loop_method == "levels":
-            self.levels = formation._levels()
-        else:
-            self.levels = [np.arange(n)]
-        self.nlevels = len(self.levels)
-        self.order = np.concatenate(self.levels)
-        self.identity = bool(np.array_equal(self.order, np.arange(n)))
-        self.inverse = np.argsort(self.order).tolist()
-        self.offsets = np.concatenate([[0], np.cumsum([len(i) for i in self.levels])]).astype(int).tolist()
-        A = formation.topology.adjacency
-        self.A = A[np.ix_(self.order, self.order)]
-        self.P = formation.param_matrix[formation.param_rows][:, self.order]
-        self.blocks = []
-        for k, idx in enumerate(self.levels):
-            row = []
-            for j in range(k):
-                sub = A[np.ix_(idx, self.levels[j])]
-                if np.any(sub):
-                    row.append((j, sub))
-            self.blocks.append(row)
-
-
-def _columns(idx: np.ndarray, n: int):
-    """``None`` when ``idx`` is every column in order, else a column selector (a slice if contiguous)."""
-    idx = np.asarray(idx)
-    if len(idx) == n and np.array_equal(idx, np.arange(n)):
-        return None
-    if np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
-        return slice(int(idx[0]), int(idx[0]) + len(idx))
-    return idx.tolist()
-
-
-def _jacobi(q, g, base, G, lo, hi, WT, sweeps: int):
-    """Contraction sweeps on the same-instant loop ``U = q + g * (sum_j a_ij Omega_j')``, with
-    ``Omega_j' = base_j + G_j sat(U_j)`` summed by ``WT`` (the transposed weights). Returns the
-    neighbour sum after ``sweeps`` sweeps and the loop's residual ``max |q + g s - U|``."""
-    u = q
-    for _ in range(sweeps):
-        s_domega = ca.mtimes(base + G * ca.fmin(ca.fmax(u, lo), hi), WT)
-        u = q + g * s_domega
-    s_domega = ca.mtimes(base + G * ca.fmin(ca.fmax(u, lo), hi), WT)
-    return s_domega, ca.mmax(ca.fabs(q + g * s_domega - u))
-
-
-def _edge_consistency(theta, r, c, n: int, w):
-    """``sqrt(sum_e w_e |Theta_r(e) - Theta_c(e)|^2)`` summed into the receiving drone ``r(e)``, edge
-    by edge (no cancellation). ``theta``: MX (3, N); ``w``: the edge weights, constants (NumPy,
-    folded into the sparse sum) or an MX of E run-time weights. Returns MX (1, N), dense."""
-    e = len(r)
-    if e == 0:
-        return ca.MX(ca.DM.zeros(1, n))
-    inc = np.zeros((n, e))
-    inc[r, np.arange(e)] = 1.0
-    inc[c, np.arange(e)] = -1.0
-    diff = _dense_times_sparse(theta, inc)                 # 3 x E: Theta_i - Theta_j per edge
-    sq = ca.sum1(diff * diff)                              # 1 x E
-    tgt = np.zeros((e, n))
-    if isinstance(w, np.ndarray):
-        tgt[np.arange(e), r] = w
-    else:
-        tgt[np.arange(e), r] = 1.0
-        sq = sq * ca.reshape(w, 1, e)
-    return ca.sqrt(_dense_times_sparse(sq, tgt))
-
-
-def _dense_times_sparse(X, M: np.ndarray, Z=None):
-    """``Z + X M`` with ``X`` dense and ``M`` a sparse constant: a dense result, so that
-    CasADi uses its dense-times-sparse kernel (the generic sparse product is ~5x slower)."""
-    if Z is None:
-        Z = ca.MX(ca.DM.zeros(X.shape[0], M.shape[1]))
-    return ca.mac(ca.densify(X), _sparse(M), Z)
-
-
-def _sparse(M: np.ndarray) -> ca.DM:
-    """A CasADi sparse constant with the structural nonzeros of ``M``."""
-    r, c = np.nonzero(M)
-    order = np.lexsort((r, c))               # CasADi stores nonzeros column by column
-    r, c = r[order], c[order]
-    sp = ca.Sparsity.triplet(M.shape[0], M.shape[1], r.tolist(), c.tolist())
-    return ca.DM(sp, M[r, c].astype(float))
-
-
 def _per_drone(name, value, n, cls, problems: ProblemList):
     """One ``cls`` for every drone, or one each; problems are gathered, not raised."""
     if isinstance(value, cls):
@@ -872,19 +683,3 @@ def _schedule(faults, topology):
                              f"{type(faults).__name__}")
     faults = tuple(faults)
     return FaultSchedule(faults, topology) if faults else None
-
-
-def _levels_of(mask: np.ndarray) -> list[np.ndarray]:
-    """Drones grouped by depth in the acyclic graph ``mask`` (``mask[i, j]``: i receives from j)."""
-    n = mask.shape[0]
-    indeg = np.count_nonzero(mask, axis=1)
-    level = np.zeros(n, dtype=int)
-    ready = [i for i in range(n) if indeg[i] == 0]
-    while ready:
-        j = ready.pop()
-        for i in np.nonzero(mask[:, j])[0]:
-            level[i] = max(level[i], level[j] + 1)
-            indeg[i] -= 1
-            if indeg[i] == 0:
-                ready.append(int(i))
-    return [np.nonzero(level == k)[0] for k in range(level.max() + 1)]

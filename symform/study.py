@@ -16,6 +16,7 @@ from typing import Callable
 import numpy as np
 
 from . import metrics as metrics_mod
+from .errors import IntegrationError
 from .scenario import Scenario
 from .simulate import SimulationResult, native_loop, resolve_backend, simulate
 
@@ -70,7 +71,7 @@ def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float
     most one per protocol). The compiled path releases the GIL while it integrates, so the
     runs share the cores; with the VM backend (or ``workers=1``) they run one after the
     other. Results do not depend on it: each run is the same deterministic computation.
-    ``backend`` is passed to :func:`~symform.simulate.simulate`.
+    ``backend`` as :func:`~symform.simulate.simulate`; each run is :meth:`Scenario.plan`.
 
     ``on_done(run)`` is called (in the calling thread) as each run finishes, so a caller can
     save it at once. ``on_error(name, exc)``: when given, a run that fails with
@@ -83,23 +84,18 @@ def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float
         On Ctrl-C, with the runs that had finished (running ones stop at their next progress
         segment, a twentieth of a run at most).
     """
-    from .errors import IntegrationError
-
     sim = scenario.sim
     step = sim.dt if dt is None else dt
     every = max(1, int(round(sim.sample_every * sim.dt / step)))
     names = list(protocols or [c.name for c in scenario.protocols])
     changes = {} if omega_dot is None else {"omega_dot": omega_dot}
     backend = resolve_backend(backend)
-    envelope = sim.envelope
     jobs = []
     for name in names:                      # symbolic builds: in this thread, one at a time
-        formation = scenario.formation(name, **changes)
-        x0 = formation.initial_state(scenario.theta0, scenario.omega0)
+        plan = scenario.plan(name, dt=step, sample_every=every, backend=backend, **changes)
         native_ok = sim.method != "cvodes" and backend != "vm" and (
-            native_loop(formation, step, every, sim.method, required=(backend == "native"),
-                        envelope=envelope) is not None)
-        jobs.append((name, formation, x0, native_ok))
+            native_loop(*plan.loop_args(), required=(backend == "native"), envelope=plan.envelope) is not None)
+        jobs.append((name, plan, native_ok))
     if workers is None:
         workers = min(len(jobs), os.cpu_count() or 1)
     parallel = workers > 1 and len(jobs) > 1 and all(ok for *_, ok in jobs)
@@ -110,15 +106,13 @@ def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float
             raise _Cancelled()
 
     def one(job):
-        name, formation, x0, _ = job
-        mode = formation.config.omega_dot
+        name, plan, _ = job
+        mode = plan.formation.config.omega_dot
         t0 = time.perf_counter()
         if progress:
             progress(f"  {name:5s} Omega_id' {mode:9s} dt={step:g} s: {sim.steps * sim.dt / step:.0f} steps ...")
         try:
-            result = simulate(formation, x0, dt=step, horizon=sim.horizon, sample_every=every, method=sim.method,
-                              meta={"scenario": scenario.name}, backend=backend, progress=segment,
-                              envelope=envelope)
+            result = simulate(plan.formation, plan.x0, progress=segment, **plan.kwargs())
         except IntegrationError as exc:
             if on_error is None:
                 raise
