@@ -47,7 +47,7 @@ EVERY = 10
 #: rad/s), after CHECK_STEPS steps: same formulas, other evaluation order. The sliding-mode
 #: states (eta, the differentiator) are printed but not held to it: at t = 0 the consistent
 #: observer start makes mu_1 exactly 0 in exact arithmetic, so sgn(mu_1) is decided by
-#: round-off and differs between implementations (TRAPS.md) - by dt/3 in eta per such stage.
+#: round-off and differs between implementations - by dt/3 in eta per such stage.
 CHECK_TOL = 1e-9
 CHECK_FIELDS = ("theta", "omega", "xi_theta", "xi_omega")
 

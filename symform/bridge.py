@@ -1,8 +1,8 @@
 """CasADi SX -> SymPy, instruction by instruction.
 
 The law is written once, in CasADi (:mod:`symform.law`). The exact verification needs it in
-SymPy; rather than writing it twice (or going through ``lambdify``, which breaks on ``sign``,
-see TRAPS.md) we translate the SX algorithm of a :class:`casadi.Function` operation by
+SymPy; rather than writing it twice (or going through ``lambdify``, which breaks on ``sign``
+and likely ``Piecewise``) we translate the SX algorithm of a :class:`casadi.Function` operation by
 operation. Every CasADi operation the translator meets must be in :data:`_UNARY` /
 :data:`_BINARY`, otherwise it raises, so nothing is translated by guess. Tests evaluate the
 translation against CasADi at random points.

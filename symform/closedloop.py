@@ -2,7 +2,8 @@
 
 The coupling enters only through weighted neighbour sums (``s_theta = sum_j a_ij Theta_j``
 and the like), formed as sparse products ``Theta A^T`` of 3 x N matrices, so the symbolic
-size is linear in N (see TRAPS.md: a flat expression does not scale).
+size is linear in N (a flat SX expression does not scale: at N = 256 drones it gave ~300k lines of C, 138 s and
+2.4 GB to compile, and ran slower per step).
 
 Neighbour accelerations and the algebraic loop
 ----------------------------------------------

@@ -26,7 +26,7 @@ bridge from a scenario to this function.
 
 ``"cvodes"`` (SUNDIALS, variable step) is available for smooth variants. With the
 sliding-mode terms its Newton iteration meets the infinite Jacobian of ``|x|^(1/2)`` at 0
-(TRAPS.md); its failure is reported as :class:`~symform.errors.IntegrationError` with what to
+(CVODES' default BDF/Newton fails at t = 0 there); its failure is reported as :class:`~symform.errors.IntegrationError` with what to
 try. Its metrics are computed from the stored samples only (it has no fixed steps).
 """
 from __future__ import annotations
@@ -461,7 +461,7 @@ def _envelope_update(formation, x_next, t_next, e, envelope):
 def _step_function(formation, dt: float, method: str, with_signals: bool, expand, envelope) -> ca.Function:
     """One step ``z -> z_next`` (and ``signals`` at the step's start when ``with_signals``).
 
-    ``z = [x; agg; k; mem]`` (:class:`_Memory`; time is ``k * dt``, never accumulated: TRAPS.md).
+    ``z = [x; agg; k; mem]`` (:class:`_Memory`; time is ``k * dt``, never accumulated: ``t += dt`` drifts).
     Expanded to flat SX (common subexpressions merged) up to :data:`EXPAND_UP_TO` drones: the
     whole step when ``mem`` is empty, else a *core* function, the delay line's shift by one slot
     staying outside it (one loop in the generated C rather than 9 N d assignments, slow in gcc).

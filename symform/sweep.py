@@ -6,7 +6,7 @@ Two ways to use every core, measured against each other in ``benchmarks/bench_mo
   :class:`concurrent.futures.Executor` - a ``ThreadPoolExecutor`` (the compiled path releases
   the GIL while it integrates, so threads share the cores), a ``ProcessPoolExecutor``, or a
   cluster's (``dask.distributed.Client(...).get_executor()``: a Dask ``Client`` itself is not
-  an Executor, TRAPS.md). A task is plain data - the scenario as TOML text, the protocol, the
+  an Executor: ``concurrent.futures.as_completed`` rejects its futures). A task is plain data - the scenario as TOML text, the protocol, the
   initial state - so it pickles; each worker builds the closed loop once (cached per process)
   and loads the compiled library from the on-disk cache, never compiling twice.
 * :func:`batch_map` evaluates the whole batch as **one** CasADi call: the compiled run

@@ -189,7 +189,7 @@ def test_memory_static_stack_no_recursion(built, tmp_path):
 @needs_cc
 def test_work_arrays_sized_from_the_generated_header(built):
     """The header's *_SZ_* macros equal what the compiled kernel reports, and the wrapper
-    sizes its arrays from those macros (CasADi's Python-side sz_w() differs: TRAPS.md)."""
+    sizes its arrays from those macros (CasADi's Python-side sz_w() can differ from it)."""
     import ctypes
 
     lib = ctypes.CDLL(str(built.lib))

@@ -5,7 +5,7 @@ same libm (gcc at -O3 without -ffast-math and with -ffp-contract=off keeps every
 so on this platform they agree bit for bit. The tolerances below leave room for a libm or
 platform where they would not: trajectories to 1e-12 (relative) over short horizons, and
 over long horizons - where a sign() flip at round-off makes two correct trajectories part
-slightly (TRAPS.md) - the metrics, not the bits.
+slightly - the metrics, not the bits.
 """
 from __future__ import annotations
 

@@ -278,7 +278,7 @@ def test_applied_torque_is_always_within_bounds(bnd, data):
 
 
 def test_what_a_nan_state_does_to_the_torque():
-    """Documents the trap (TRAPS.md): fmin(fmax(NaN, lo), hi) is lo, not NaN.
+    """Documents the trap: fmin(fmax(NaN, lo), hi) is lo, not NaN.
 
     A NaN in drone 1's attitude makes its command NaN, yet its applied torque is the finite,
     full-scale lower bound on every axis; through the neighbour-acceleration loop the NaN

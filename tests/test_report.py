@@ -87,5 +87,5 @@ def test_committed_paper_report_is_what_the_code_measures(tmp_path):
             for key in ("tracking_error_max", "tracking_error_rms", "consistency_error_max",
                         "saturation_violation_pct"):
                 # the same code on another machine: a sign() flip at round-off can move a long
-                # sliding-mode trajectory slightly (TRAPS.md), so metrics agree to 0.1 %, not bits
+                # sliding-mode trajectory slightly, so metrics agree to 0.1 %, not bits
                 assert np.allclose(d[key], c[key], rtol=1e-3, atol=1e-12), (name, i, key)

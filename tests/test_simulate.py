@@ -25,7 +25,7 @@ def formation(protocol="SIDO", drone=model.PAPER_DRONE, topo=None, gains=law.PAP
 
 @pytest.mark.parametrize("protocol", ["SIDO", "COM"])
 def test_one_call_rk4_equals_a_hand_rolled_rk4(protocol):
-    """The folded/mapaccum'd step takes exactly the steps it claims (TRAPS: integrator('rk') does not)."""
+    """The folded/mapaccum'd step takes exactly the steps it claims (CasADi 3.8's integrator('rk') does not: its number_of_finite_elements counts steps over the whole grid)."""
     F = formation(protocol)
     x0 = F.initial_state(0, 0)
     dt, n = 1e-4, 300

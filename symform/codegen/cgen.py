@@ -12,7 +12,7 @@ Post-processing of CasADi's C (each step is checked by a strict compile in the t
 * every parameter of every function is marked used (``(void)p;``), so ``-Wextra -Werror``
   accepts the generated helpers;
 * single precision: CasADi's ``casadi_real=float`` keeps double literals and ``sin``-style
-  calls (TRAPS.md); literals get an ``f`` suffix and math calls their ``f`` variants, and the
+  calls (CasADi 3.8); literals get an ``f`` suffix and math calls their ``f`` variants, and the
   float build adds ``-Wdouble-promotion -Wfloat-conversion`` so any double left is an error.
 
 Everything written is a function of the :class:`~symform.codegen.discrete.ControllerSpec`

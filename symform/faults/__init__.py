@@ -36,7 +36,8 @@ Discretisation (fixed-step methods only; every time must be a whole number of st
 All fault quantities are held constant over an integration step and change only at step
 boundaries: the step from ``t_k = k dt`` uses the graph, weights, effectiveness, noise and
 delayed data of ``t_k`` in every Runge-Kutta stage (a zero-order hold at the step rate).
-Time is the integer step count ``k`` (TRAPS.md), and the values are selected exactly
+Time is the integer step count ``k`` (``t += dt`` accumulated in single precision drifted to
+10.0063 s after 10^5 steps of 1e-4 s), and the values are selected exactly
 (``if_else`` chains on ``k``), so a weight switched back is exactly the original weight.
 
 * Time-varying weights: the piecewise-constant ``a_ij(t)``, ``b_i0(t)`` and with them the law's
