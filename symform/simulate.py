@@ -975,76 +975,29 @@ class SimulationResult:
 
     # -------------------------------------------------------------- files
     def save(self, path: str | Path) -> tuple[Path, Path]:
-        """Write ``path.npz`` (arrays) and ``path.json`` (metadata and layouts), each atomically.
+        """Write ``path.npz`` (arrays, uncompressed) and ``path.json`` (metadata, layouts, labels, units).
 
         Each file is written to a temporary name and renamed into place
-        (:func:`symform.fileio.atomic_write`), the JSON last; the JSON records the SHA-256 of
-        the npz, so :meth:`load` detects a pair from two different saves (one interrupted
-        between the two renames).
+        (:func:`symform.fileio.atomic_write`), the JSON last; both carry the same ``save_id``, so
+        :meth:`load` detects a pair from two different saves (one interrupted between the two
+        renames). Other formats (``.mat``, netCDF, CSV): :func:`symform.traceio.save`.
         """
-        import hashlib
-        import io
+        from . import traceio
 
-        from .fileio import write_bytes, write_text
-
-        npz, js = _paths(path)
-        npz.parent.mkdir(parents=True, exist_ok=True)
-        buf = io.BytesIO()
-        np.savez_compressed(buf, time=self.time, x=self.x, signals=self.signals,
-                            aggregates=self.aggregates, steps_per_chunk=self.steps_per_chunk)
-        data = buf.getvalue()
-        write_bytes(npz, data)
-        doc = {"format": "symform-result", "version": 1, "meta": self.meta,
-               "layout": self.layout.to_dict(), "signal_layout": self.signal_layout.to_dict(),
-               "arrays": {"time": "s", "x": self.layout.labels(), "signals": self.signal_layout.labels()},
-               "npz_sha256": hashlib.sha256(data).hexdigest()}
-        write_text(js, json.dumps(doc, indent=1, default=_json_default))
-        return npz, js
+        return traceio.save(self, path, "npz")
 
     @classmethod
     def load(cls, path: str | Path) -> "SimulationResult":
-        """Read a result written by :meth:`save`."""
-        npz, js = _paths(path)
-        path = npz.with_name(npz.name[:-4])
-        for p in (npz, js):
-            if not p.exists():
-                raise ResultFileError(f"cannot load result {path}: expected {npz.name} and {js.name}, "
-                                      f"{p.name} is missing")
-        try:
-            doc = json.loads(js.read_text())
-        except json.JSONDecodeError as exc:
-            raise ResultFileError(f"{js}: expected JSON written by symform, received invalid JSON ({exc})") from None
-        if doc.get("format") != "symform-result":
-            raise ResultFileError(f"{js}: expected format 'symform-result', received {doc.get('format')!r}")
-        if "npz_sha256" in doc:
-            import hashlib
+        """Read a result written by :meth:`save` (or by :func:`symform.traceio.save` in any format)."""
+        from . import traceio
 
-            digest = hashlib.sha256(npz.read_bytes()).hexdigest()
-            if digest != doc["npz_sha256"]:
-                raise ResultFileError(f"cannot load result {path}: expected {npz.name} with SHA-256 "
-                                      f"{doc['npz_sha256'][:16]}… as recorded in {js.name}, received one with "
-                                      f"{digest[:16]}… (the two files come from different saves)")
-        with np.load(npz, allow_pickle=False) as d:
-            arrays = {k: d[k] for k in ("time", "x", "signals", "aggregates", "steps_per_chunk")}
-        return cls(layout=FormationLayout.from_dict(doc["layout"]),
-                   signal_layout=FormationLayout.from_dict(doc["signal_layout"]), meta=doc["meta"], **arrays)
+        return traceio.load(path)
 
     def to_csv(self, path: str | Path, what: str = "all") -> Path:
         """Write a CSV with a ``time`` column and one column per label (``what``: states, signals, all)."""
-        if what not in ("states", "signals", "all"):
-            raise ParameterError(f"what: expected 'states', 'signals' or 'all', received {what!r}")
-        cols, labels = [self.time[:, None]], ["time"]
-        if what in ("states", "all"):
-            cols.append(self.x)
-            labels += self.layout.labels()
-        if what in ("signals", "all"):
-            cols.append(self.signals)
-            labels += ["sig:" + s if what == "all" and s in labels else s for s in self.signal_layout.labels()]
-        from .fileio import atomic_write
+        from . import traceio
 
-        table = np.hstack(cols)
-        return atomic_write(Path(path), lambda fh: np.savetxt(fh, table, delimiter=",", header=",".join(labels),
-                                                              comments="", fmt="%.17g"))
+        return traceio.write_csv(self, path, what)
 
 
 def _paths(path) -> tuple[Path, Path]:

@@ -129,13 +129,13 @@ def test_no_writer_bypasses_the_atomic_helper():
 def test_an_interrupted_save_keeps_the_previous_result(result, tmp_path, monkeypatch):
     result.save(tmp_path / "run")
     before = files_in(tmp_path)
-    real = np.savez_compressed
+    real = np.savez                                  # traces are written uncompressed (symform.traceio)
 
     def interrupted(fh, **arrays):
         real(fh, **arrays)
         raise KeyboardInterrupt                                # Ctrl-C while writing the arrays
 
-    monkeypatch.setattr(np, "savez_compressed", interrupted)
+    monkeypatch.setattr(np, "savez", interrupted)
     other = result.truncated(2)
     with pytest.raises(KeyboardInterrupt):
         other.save(tmp_path / "run")
@@ -148,7 +148,7 @@ def test_a_result_pair_from_two_saves_is_detected(result, tmp_path):
     result.save(tmp_path / "a")
     result.truncated(2).save(tmp_path / "b")
     (tmp_path / "a.npz").write_bytes((tmp_path / "b.npz").read_bytes())    # the pair no longer matches
-    with pytest.raises(ResultFileError, match=r"cannot load result .*a: expected a.npz with SHA-256 .* as recorded "
+    with pytest.raises(ResultFileError, match=r"cannot load result .*a: expected a.npz with save id .* as recorded "
                                               r"in a.json, received one with"):
         SimulationResult.load(tmp_path / "a")
 
