@@ -42,7 +42,9 @@ def _cmd_report(args) -> int:
 
     sc = scn.load(args.scenario)
     out = Path(args.out) if args.out else Path("reports") / _file_stem(sc.name)
-    report.build(sc, out, progress=_say, realisable=not args.no_realisable,
+    from .progress import stage_printer
+
+    report.build(sc, out, progress=stage_printer(args.quiet), realisable=not args.no_realisable,
                  step_check_runs=not args.no_step_check)
     return 0
 
@@ -57,24 +59,29 @@ def _cmd_simulate(args) -> int:
         sc.protocol(name)  # validates the name before anything runs
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    _say(f"simulating scenario {sc.name!r}: {', '.join(names)} ({sc.sim.steps} steps each)")
+    if not args.quiet:
+        _say(f"simulating scenario {sc.name!r}: {', '.join(names)} ({sc.sim.steps} steps each)")
     kept: list[str] = []
     failed: list[str] = []
 
     def stem_of(name: str, mode: str) -> Path:
         return out / _file_stem(f"{sc.name}_{name}_{mode}")
 
+    from . import traceio
+    from .progress import stage_printer
+
+    say = stage_printer(args.quiet)
+
     def save(run) -> None:                 # each run as soon as it finishes (Ctrl-C keeps them)
         stem = stem_of(run.protocol, run.omega_dot)
-        npz, js = run.result.save(stem)
-        files = [str(npz), str(js)]
-        if args.csv:
+        files = [str(f) for f in traceio.save(run.result, stem, args.format)]
+        if args.csv and args.format != "csv":
             files.append(str(run.result.to_csv(stem.with_name(stem.name + ".csv"))))
         mpath = stem.with_name(stem.name + "_metrics.json")
         write_text(mpath, json.dumps(run.metrics.to_dict(), indent=1) + "\n")
         files.append(str(mpath))
         kept.extend(files)
-        _say(f"  wrote {', '.join(files)}")
+        say(f"  wrote {', '.join(files)}")
 
     def failure(name: str, exc) -> None:   # a diverged run: say why, keep what it computed
         failed.append(name)
@@ -87,7 +94,7 @@ def _cmd_simulate(args) -> int:
             _say(f"  wrote what {name} computed before it stopped: {npz}, {js}")
 
     try:
-        run_protocols(sc, omega_dot=args.omega_dot, protocols=names, progress=_say, on_done=save, on_error=failure)
+        run_protocols(sc, omega_dot=args.omega_dot, protocols=names, progress=say, on_done=save, on_error=failure)
     except RunsInterrupted as exc:
         exc.kept = list(kept)
         raise
@@ -108,7 +115,7 @@ def _cmd_scenario(args) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="symform", description="Distributed attitude control of quadrotor "
                                 "formations: simulate, verify and report, built symbolically once.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -118,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", help="output directory (default: reports/<scenario name>)")
     r.add_argument("--no-realisable", action="store_true", help="skip the 'estimated' Omega_id' runs")
     r.add_argument("--no-step-check", action="store_true", help="skip the dt/2 runs")
+    r.add_argument("--quiet", action="store_true", help="print nothing but errors")
     r.set_defaults(func=_cmd_report)
 
     s = sub.add_parser("simulate", help="simulate a scenario and save the traces")
@@ -126,6 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--omega-dot", choices=["exact", "estimated", "none"], help="override the Omega_id' mode")
     s.add_argument("--out", default="out", help="output directory (default: out)")
     s.add_argument("--csv", action="store_true", help="also write CSV")
+    s.add_argument("--format", choices=["npz", "mat", "nc", "csv"], default="npz",
+                   help="trace format (default npz, uncompressed; mat: MATLAB; nc: netCDF; symform.traceio)")
+    s.add_argument("--quiet", action="store_true", help="print nothing but errors")
     s.set_defaults(func=_cmd_simulate)
 
     c = sub.add_parser("scenario", help="show or list scenarios")
@@ -134,9 +145,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=_cmd_scenario)
 
     # subcommands that live with their subsystem (verify, codegen): each module has register(sub)
+    # ``command`` (the one being run): import only the extensions needed to parse it, so that
+    # `symform simulate` does not import SymPy through symform.verify (issue 11)
     import importlib
 
-    for mod in EXTENSIONS:
+    for mod in EXTENSIONS if command not in sub.choices else ():
         try:
             module = importlib.import_module(mod)
         except ImportError as exc:
@@ -144,11 +157,13 @@ def build_parser() -> argparse.ArgumentParser:
                 raise                    # a broken module must not hide behind a missing one
             continue
         module.register(sub)
+        if command is not None and command in sub.choices:
+            break
     return p
 
 
 #: Modules that add a subcommand through ``register(subparsers)``.
-EXTENSIONS = ("symform.verify.cli", "symform.codegen.cli")
+EXTENSIONS = ("symform.sweep_cli", "symform.verify.cli", "symform.codegen.cli")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -164,7 +179,8 @@ def main(argv: list[str] | None = None) -> int:
     -------
     int
     """
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(next((a for a in argv if not a.startswith("-")), None))
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
     with warnings.catch_warnings():

@@ -477,8 +477,13 @@ def load(path: str | Path) -> Scenario:
     return loads(text, source=str(path))
 
 
+_PAPER: list = []     # the defaults of _from_doc, built once per process (a Scenario is immutable)
+
+
 def _from_doc(doc: dict, source: str) -> Scenario:
-    base = paper()
+    if not _PAPER:
+        _PAPER.append(paper())
+    base = _PAPER[0]
     p = ProblemList(f"scenario {source}")
     _unknown(doc, _TOP, "", p)
     name = doc.get("name", Path(source).stem if source != "<string>" else "custom")
