@@ -40,7 +40,8 @@ import numpy as np
 from .errors import ParameterError, ResultFileError
 from .fileio import _UMASK, atomic_write, write_text
 
-__all__ = ["FORMATS", "ARRAYS", "save", "load", "write_csv", "units", "format_of"]
+__all__ = ["FORMATS", "ARRAYS", "save", "load", "write_csv", "units", "format_of", "to_dataset",
+           "netcdf_available"]
 
 #: format name -> file suffix of its main file
 FORMATS = {"npz": ".npz", "mat": ".mat", "nc": ".nc", "csv": ".csv"}
@@ -204,6 +205,16 @@ def _nc_engine() -> str:
             continue
     raise ParameterError("format: 'nc' needs netCDF4 (or h5netcdf) beside xarray (pip install 'symform[formats]'), "
                          "received neither installed")
+
+
+def netcdf_available() -> bool:
+    """Whether ``nc`` can be written here (xarray and netCDF4 or h5netcdf importable)."""
+    try:
+        _xarray()
+        _nc_engine()
+    except ParameterError:
+        return False
+    return True
 
 
 def to_dataset(result):
