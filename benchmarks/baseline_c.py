@@ -116,3 +116,24 @@ class CBaseline:
         wall = time.perf_counter() - t0
         cpu = time.thread_time() - c0
         return {"x": xs, "signals": sigs, "agg": aggs, "wall": wall, "cpu": cpu, "status": rc}
+
+
+def write_params(path, cb: "CBaseline", x0, dt: float, n_steps: int, sample_every: int) -> None:
+    """The parameter file of ``baseline_main.c`` (the C loop as its own process) for ``cb``."""
+    o, p, i_, w_, b = cb._keep
+    nnz = int(p[-1])
+    L = cb._loop
+    vals = [cb.n, repr(float(dt)), sample_every, n_steps // sample_every, *o.tolist(), *p.tolist(), nnz,
+            *i_[:nnz].tolist(), *map(repr, w_[:nnz].tolist()), *map(repr, b.tolist())]
+    for name in ("J", "lo", "hi", "kth", "kom", "pth", "pom", "h1", "h2", "g0", "g1", "g2"):
+        vals += [repr(float(v)) for v in getattr(L, name)]
+    vals += [repr(float(v)) for v in np.asarray(x0, dtype=float)]
+    Path(path).write_text(" ".join(str(v) for v in vals) + "\n")
+
+
+def build_main(folder) -> Path:
+    """Compile ``baseline_main.c`` (with ``baseline.c``) into ``folder``; returns the executable."""
+    exe = Path(folder) / "baseline_main"
+    subprocess.run(["gcc", "-O3", "-ffp-contract=off", "-I", str(HERE), str(HERE / "baseline_main.c"),
+                    "-o", str(exe), "-lm"], check=True)
+    return exe
