@@ -208,7 +208,7 @@ def main(argv=None) -> int:
     by = {r["n"]: r for r in rows}
     verdicts = []
     for r in rows:
-        verdicts.append((f"symform/C <= 1.3 at N = {r['n']}", r["ratio_symform_over_c"] <= 1.3,
+        verdicts.append((f"symform/C <= 1.15 at N = {r['n']}", r["ratio_symform_over_c"] <= 1.15,
                          f"{r['ratio_symform_over_c']:.3f}"))
     if 4 in by:
         verdicts.append(("NumPy/symform >= 50 at N = 4", by[4]["ratio_numpy_over_symform"] >= 50,

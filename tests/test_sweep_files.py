@@ -242,3 +242,11 @@ def test_table_to_pandas_and_xarray():
     assert dict(ds.sizes) == {"protocol": 1, "gains.k_theta": 2, "initial.theta[2][1]": 3}
     v = ds["tracking_error_max"].sel({"protocol": "COM", "gains.k_theta": 400.0, "initial.theta[2][1]": 0.1})
     assert float(v) == table.rows[5]["tracking_error_max"]
+
+
+@pytest.mark.parametrize("name", ["gain_grid.toml", "monte_carlo.toml"])
+def test_the_example_sweep_files_are_valid(name):
+    from pathlib import Path
+
+    sw = sweep.load_sweep(Path(__file__).resolve().parent.parent / "examples" / name)
+    assert len(sw.runs()) == sw.n_points * len(sw.protocols) > 1
