@@ -22,6 +22,7 @@ QUICK_HORIZON = 0.5            # s
 
 def main(argv: list[str] | None = None) -> int:
     from symform import scenario
+    from symform.progress import stage_printer
     from symform.report import faults
 
     p = argparse.ArgumentParser(prog="analysis/faults.py", description=__doc__.splitlines()[0])
@@ -32,6 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sampled", choices=["auto", "c", "python", "none"],
                    help="also fly the generated controller under each fault: its C (c), its CasADi reference "
                         "(python), C when a compiler is there (auto, the default; --quick: python), or not (none)")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     args = p.parse_args(argv)
     files = {f.stem: f for f in sorted((HERE / "faults").glob("*.toml"))}
     names = args.names or list(files)
@@ -48,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     backend = args.backend or ("vm" if args.quick else None)
     sampled = args.sampled or ("python" if args.quick else "auto")
     faults.build(scenarios, out, backend=backend, sources=sources,
-                 sampled_backend=None if sampled == "none" else sampled, progress=lambda s: print(s, flush=True))
+                 sampled_backend=None if sampled == "none" else sampled, progress=stage_printer(args.quiet))
     return 0
 
 
