@@ -46,7 +46,7 @@ class Progress:
 
     def __init__(self, total: int | None, desc: str, *, quiet: bool = False, stream: IO | None = None,
                  bar: bool | None = None):
-        self.total = total
+        self._total = total
         self.desc = desc
         self.quiet = quiet
         self.stream = stream if stream is not None else sys.stderr
@@ -67,6 +67,18 @@ class Progress:
             if tqdm is not None:
                 self._tqdm = tqdm(total=total, desc=desc, file=self.stream, unit="run", dynamic_ncols=True,
                                   leave=True)
+
+    @property
+    def total(self) -> int | None:
+        return self._total
+
+    @total.setter
+    def total(self, value: int | None) -> None:
+        """Units expected, once known (a sweep knows after reading what is already saved)."""
+        self._total = value
+        if self._tqdm is not None:
+            self._tqdm.total = value
+            self._tqdm.refresh()
 
     # ------------------------------------------------------------------ counting
     def update(self, n: int = 1, *, failed: bool = False, note: str | None = None) -> None:

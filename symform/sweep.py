@@ -694,8 +694,8 @@ def _parse_axis(a: dict, where: str, mode: str, bdoc: dict, base, p: ProblemList
     current = _get(bdoc, fld) if base is not None else None
     if base is not None:
         if current is None and not _settable(bdoc, fld):
-            p.add(f"{where}.field", "a field of the scenario document (see `symform scenario show "
-                  f"{scenario_mod.BUILTIN and 'paper'}`)", fld)
+            p.add(f"{where}.field", "a field of the scenario document (its paths: `symform scenario show "
+                  "paper`)", fld)
             return None
         if draw is not None and not (isinstance(current, (int, float)) and not isinstance(current, bool)
                                      or isinstance(current, list) and _real(current)):
@@ -879,14 +879,14 @@ class SweepTable:
 
     def to_pandas(self):
         """A ``pandas.DataFrame`` (one row per run); needs pandas."""
-        import pandas as pd
+        pd = _optional("pandas")
 
         return pd.DataFrame([{c: r[c] for c in self.columns} for r in self.rows], columns=list(self.columns))
 
     def to_xarray(self):
         """An ``xarray.Dataset``: a grid sweep with scalar axes as dimensions (and ``protocol``), a
         variable per metric (NaN for failed runs); otherwise the runs along one ``run`` dimension."""
-        import xarray as xr
+        xr = _optional("xarray")
 
         scalar = all(all(_is_scalar(v) for v in self.column(a)) for a in self.axes)
         if self.mode == "grid" and scalar and self.axes:
@@ -908,6 +908,16 @@ class SweepTable:
         if doc.get("format") != "symform-sweep":
             raise ResultFileError(f"expected format 'symform-sweep', received {doc.get('format')!r}")
         return cls(doc["name"], tuple(doc["axes"]), tuple(doc["metrics"]), tuple(doc["rows"]), doc["mode"])
+
+
+def _optional(module: str):
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise ImportError(f"expected {module} installed for this table conversion, received ImportError "
+                          f"(pip install 'symform[formats]')") from None
 
 
 def _is_scalar(v) -> bool:

@@ -38,7 +38,8 @@ def test_a_terminal_gets_a_tqdm_bar():
             return True
 
     out = Tty()
-    with Progress(4, "sweep", stream=out) as bar:
+    with Progress(None, "sweep", stream=out) as bar:
+        bar.total = 4                                # known later, as in a sweep
         for _ in range(4):
             bar.update()
     assert "4/4" in out.getvalue() and "|" in out.getvalue()     # tqdm's bar, not our log lines
