@@ -250,3 +250,29 @@ def test_the_example_sweep_files_are_valid(name):
 
     sw = sweep.load_sweep(Path(__file__).resolve().parent.parent / "examples" / name)
     assert len(sw.runs()) == sw.n_points * len(sw.protocols) > 1
+
+
+def test_axes_over_graph_families_faults_and_law_options():
+    text = """
+[sweep]
+protocols = ["COM"]
+metrics = ["tracking_error_max"]
+[set.simulation]
+horizon = 0.01
+[[axis]]
+field = "graph"
+values = [{family = "chain", n = 3}, {family = "star", n = 5}]
+[[axis]]
+field = "faults"
+name = "fault"
+values = [[], [{kind = "delay", seconds = 0.001}]]
+"""
+    sw = sweep.loads_sweep(text)
+    assert [sw.scenario_at(p).n for p in sw.points()] == [3, 3, 5, 5]      # N follows the graph
+    assert [len(sw.scenario_at(p).faults) for p in sw.points()] == [0, 1, 0, 1]
+    table = sweep.run_sweep(sw)
+    assert not table.failed and table.columns[3:5] == ("graph", "fault")
+    with pytest.raises(ScenarioError, match=r"axis\[1\]\.values = .*graph.family: expected one of chain, ring"):
+        sweep.loads_sweep(text.replace('{family = "star", n = 5}', '{family = "bogus", n = 5}'))
+    with pytest.raises(ScenarioError, match=r"law.omega_dot"):
+        sweep.loads_sweep(text + '[[axis]]\nfield = "law.omega_dot"\nvalues = ["exact", "sideways"]\n')
