@@ -48,7 +48,7 @@ from .errors import (ParameterError, ProblemList, ResultFileError, ScenarioError
                      real_array)
 from .fileio import write_text
 from .layout import FormationLayout
-from .simulate import _VM_LOCK, check_time_grid, native_loop, resolve_backend, simulate
+from .simulate import VM_LOCK, check_time_grid, native_loop, resolve_backend
 
 __all__ = ["RunSpec", "MonteCarlo", "monte_carlo", "run_specs", "batch_map", "draw_initial_states",
            "Axis", "Sweep", "SweepTable", "load_sweep", "loads_sweep", "run_sweep", "make_executor",
@@ -118,7 +118,7 @@ def draw_initial_states(scenario, runs: int, *, seed: int = 0, theta_spread: flo
         if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
             problems.append(f"{name}: expected a finite number >= 0, received {v!r}")
     if problems:
-        raise ParameterError("invalid Monte Carlo settings:\n  - " + "\n  - ".join(problems))
+        raise ParameterError("invalid Monte Carlo settings:\n  - " + "\n  - ".join(problems), problems=problems)
     rng = np.random.default_rng(seed)
     n = scenario.n
     theta = scenario.theta0[None] + rng.uniform(-theta_spread, theta_spread, size=(runs, n, 3))
@@ -177,13 +177,10 @@ def _prepared(spec: RunSpec):
     key = hashlib.sha256((spec.toml + "\0" + spec.protocol + "\0" + repr(spec.law_changes)).encode()).hexdigest()
     with _BUILT_LOCK:
         if key not in _BUILT:
-            with _VM_LOCK:                          # CasADi's symbolic layer is not thread-safe
+            with VM_LOCK:                          # CasADi's symbolic layer is not thread-safe
                 sc = scenario_mod.loads(spec.toml, source="<monte carlo task>")
                 formation = sc.formation(spec.protocol, **dict(spec.law_changes))
-                backend = resolve_backend(spec.backend)
-                if backend != "vm" and sc.sim.method != "cvodes":
-                    native_loop(formation, sc.sim.dt, sc.sim.sample_every, sc.sim.method,
-                                required=(backend == "native"))
+                sc.plan(spec.protocol, formation=formation, backend=spec.backend).native_loop()
             _BUILT[key] = (sc, formation)
         return _BUILT[key]
 
@@ -191,12 +188,9 @@ def _prepared(spec: RunSpec):
 def run_spec(spec: RunSpec):
     """One run: build (or reuse) the closed loop, simulate, return its metrics."""
     sc, formation = _prepared(spec)
-    with _VM_LOCK:                                  # a VM evaluation of the right-hand side
-        x0 = formation.initial_state(spec.theta0, spec.omega0)
-    s = sc.sim
-    res = simulate(formation, x0, dt=s.dt, horizon=s.horizon, sample_every=s.sample_every, method=s.method,
-                   backend=spec.backend, meta={"scenario": sc.name})
-    return metrics_mod.compute(res, s.window_start, s.dtilde_threshold)
+    res = sc.plan(spec.protocol, formation=formation, theta0=spec.theta0, omega0=spec.omega0,
+                  backend=spec.backend).run()
+    return metrics_mod.compute(res, sc.sim.window_start, sc.sim.dtilde_threshold)
 
 
 def batch_map(formation, x0s, *, dt: float, horizon: float, sample_every: int = 10, method: str = "rk4",
@@ -214,7 +208,7 @@ def batch_map(formation, x0s, *, dt: float, horizon: float, sample_every: int = 
     """
     f, x0s, n_chunks = _batch_function(formation, x0s, dt, horizon, sample_every, method, workers)
     runs = x0s.shape[0]
-    with _VM_LOCK:
+    with VM_LOCK:
         Y0 = np.hstack([x0s, np.zeros((runs, 1))]).T
         Y, A = (np.array(v) for v in f(Y0))
     out = []
@@ -241,7 +235,7 @@ def _batch_function(formation, x0s, dt, horizon, sample_every, method, workers):
     loop = native_loop(formation, dt, sample_every, method, required=True)
     runs = x0s.shape[0]
     key = ("batch_map", float(dt), int(sample_every), method, n_chunks, runs, int(workers))
-    with _VM_LOCK:
+    with VM_LOCK:
         cache = formation.__dict__.setdefault("_sim_cache", {})
         if key not in cache:
             chunk = loop.function
@@ -782,13 +776,10 @@ def _prepared_point(run: SweepRun):
                          .encode()).hexdigest()
     with _BUILT_LOCK:
         if key not in _POINTS:
-            with _VM_LOCK:                          # CasADi's symbolic layer is not thread-safe
+            with VM_LOCK:                           # CasADi's symbolic layer is not thread-safe
                 sc = scenario_mod._from_doc(dict(doc, initial=init), f"sweep point {run.point_no}")
                 formation = sc.formation(run.protocol)
-                backend = resolve_backend(run.backend)
-                if backend != "vm" and sc.sim.method != "cvodes":
-                    native_loop(formation, sc.sim.dt, sc.sim.sample_every, sc.sim.method,
-                                required=(backend == "native"), envelope=sc.sim.envelope)
+                sc.plan(run.protocol, formation=formation, backend=run.backend).native_loop()
             _POINTS[key] = (sc, formation)
             return sc, formation, sc.theta0, sc.omega0
         sc, formation = _POINTS[key]
@@ -813,12 +804,8 @@ def run_sweep_task(run: SweepRun) -> dict:
     t0 = _time.perf_counter()
     try:
         sc, formation, theta0, omega0 = _prepared_point(run)
-        with _VM_LOCK:
-            x0 = formation.initial_state(theta0, omega0)
-        s = sc.sim
-        res = simulate(formation, x0, dt=s.dt, horizon=s.horizon, sample_every=s.sample_every, method=s.method,
-                       backend=run.backend, meta={"scenario": sc.name}, envelope=s.envelope)
-        m = metrics_mod.compute(res, s.window_start, s.dtilde_threshold).to_dict()
+        res = sc.plan(run.protocol, formation=formation, theta0=theta0, omega0=omega0, backend=run.backend).run()
+        m = metrics_mod.compute(res, sc.sim.window_start, sc.sim.dtilde_threshold).to_dict()
         out = {"status": "ok", "error": None, "metrics": m}
     except Exception as exc:                          # noqa: BLE001 - a run's failure is data, not a crash
         out = {"status": "failed", "error": f"{type(exc).__name__}: {exc}".strip(), "metrics": None}

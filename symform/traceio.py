@@ -90,7 +90,7 @@ def _dumps(doc: dict) -> str:
 
 def _result(doc: dict, arrays: dict, where: str):
     from .layout import FormationLayout
-    from .simulate import SimulationResult
+    from .result import SimulationResult
 
     try:
         layout = FormationLayout.from_dict(doc["layout"])
