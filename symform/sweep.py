@@ -15,7 +15,8 @@ already saved (resumable; a changed sweep reuses the runs it shares with the old
 :class:`concurrent.futures.Executor`: processes (default, :func:`make_executor`), threads (the
 compiled path releases the GIL while it integrates), or Dask (``dask.distributed.Client(...)
 .get_executor(pure=False)``: a Dask ``Client`` itself is not an Executor, and with
-``pure=True`` Dask hands back results it already holds instead of running again; TRAPS.md).
+``pure=True`` Dask hands back results it already holds instead of running again: a repeated
+sweep "took" 0.02 s).
 Each worker builds a closed loop once (cached per process) and loads the compiled library from
 the on-disk cache, never compiling twice.
 
@@ -955,7 +956,7 @@ def make_executor(kind: str = "processes", workers: int | None = None, *, dask: 
             client = Client(cluster)
         else:
             cluster, client = None, Client(dask)
-        ex = client.get_executor(pure=False)     # pure=True would hand back cached results (TRAPS.md)
+        ex = client.get_executor(pure=False)     # pure=True would hand back cached results, not rerun
 
         def close():
             client.close()

@@ -22,7 +22,7 @@ metadata in the JSON beside the arrays; ``mat`` in the variables ``x_labels``, `
 ``symform_json``.
 
 ``npz`` is the default and is written **uncompressed** (``np.savez``): a 60 s paper run stores
-~110 MB and zlib took 7.7 s on it, longer than the simulation (TRAPS.md); ``compress=True``
+~110-175 MB and zlib took 7.7 s on 110 MB, longer than the simulation; ``compress=True``
 asks for ``np.savez_compressed``. Every file is written atomically (:mod:`symform.fileio`);
 a pair (npz + JSON, or CSV + JSON) carries the same random ``save_id`` in both files, so
 :func:`load` detects a pair from two different saves without hashing the arrays. ``mat`` and
