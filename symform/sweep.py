@@ -14,7 +14,8 @@ already saved (resumable; a changed sweep reuses the runs it shares with the old
 **Executors.** A run is plain data (the scenario as TOML text, the protocol), so it goes to any
 :class:`concurrent.futures.Executor`: processes (default, :func:`make_executor`), threads (the
 compiled path releases the GIL while it integrates), or Dask (``dask.distributed.Client(...)
-.get_executor(pure=False)``: a Dask ``Client`` itself is not an Executor, and with
+.get_executor(pure=False)``: a Dask ``Client`` itself is not an Executor (``concurrent.futures.as_completed`` rejects its
+futures), and with
 ``pure=True`` Dask hands back results it already holds instead of running again: a repeated
 sweep "took" 0.02 s).
 Each worker builds a closed loop once (cached per process) and loads the compiled library from
