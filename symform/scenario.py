@@ -749,9 +749,14 @@ def _simulation_from(doc: dict, base: Scenario, p: ProblemList):
     return sim, grid_ok
 
 
+_PAPER: list = []     # the defaults of _from_doc, built once per process (a Scenario is immutable)
+
+
 def _from_doc(doc: dict, source: str) -> Scenario:
     """A scenario from a parsed TOML document: every table checked, every problem gathered, then raised."""
-    base = paper()
+    if not _PAPER:
+        _PAPER.append(paper())
+    base = _PAPER[0]
     p = ProblemList(f"scenario {source}")
     _unknown(doc, _TOP, "", p)
     name, description, notes = _meta_from(doc, source, p)
