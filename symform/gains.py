@@ -1,0 +1,563 @@
+"""Gain feasibility: every condition the analysis needs, for any scenario, and a gain design.
+
+:func:`check` returns a :class:`Feasibility` table, one :class:`Condition` per row: the
+condition, its source (the paper's equation or lemma, or our derivation), the required and the
+given value, the margin (given - required, positive when satisfied) and a status ``pass`` /
+``fail`` / ``unknown`` (with the reason). Rows:
+
+* **certificate** (ours, :mod:`symform.verify.lyapunov`): the LDL pivots of ``M(0)`` per drone and
+  axis, ``K_theta > 0``, ``P_theta > 0``, ``P_theta (K_omega - 1/2) > c^2``, ``P_omega > 1/2``
+  (with the auxiliary system; without it ``K_theta > 0``, ``K_omega > 1/2``, the pivots of the
+  2 x 2 ``M(0)``); and the paper's ``K_omega > 1/2``,
+  ``P_omega > 1/2`` beside them, marked as the paper's;
+* **Lemma 1**: ``h1 >= 1.5 sqrt(P)``, ``h2 >= 1.1 P`` with ``P`` computed (:func:`lemma1_p`);
+* **differentiator**: Levant's ``rho_k >= lambda_k L^{1/(k+1)}`` (:func:`levant_check`);
+* **Assumption 4**: ``sigma_min(L + B) > 0``; the **step-size limit** (:mod:`symform.stability`);
+* **torque budget**: ``J (sup |D| + sup |Theta_0''|) + |F|`` inside the bounds (steady state, a priori),
+  and the law's measured peak commanded torque.
+
+:func:`design` searches gains that pass every row (and the confirming simulation), see its docstring.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .errors import ParameterError
+from .layout import AXES
+
+__all__ = ["Condition", "Feasibility", "PEstimate", "lemma1_p", "p_of_horizon", "disturbance_sup", "DistSup",
+           "levant_check", "LEVANT_SETS", "check", "Design", "design", "OBJECTIVES", "pivots"]
+
+#: Levant's lambda sets, by differentiator form, each with its source (lambda_0 on the discontinuous term).
+LEVANT_SETS = {
+    "recursive": ((1.1, 1.5, 3.0, 5.0, 8.0, 12.0),
+                  "Levant (2003), Higher-order sliding modes, differentiation and output-feedback control, "
+                  "Int. J. Control 76(9/10): lambda_0..lambda_5 = 1.1, 1.5, 3, 5, 8, 12 for the recursive form, n <= 5"),
+    "nonrecursive": ((1.1, 1.5, 2.0, 3.0, 5.0, 8.0),
+                     "Levant (2005), Homogeneity approach to high-order sliding mode design, Automatica 41(5): "
+                     "lambda_0..lambda_5 = 1.1, 1.5, 2, 3, 5, 8 for the non-recursive form, n <= 5"),
+}
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One row of a feasibility table."""
+
+    condition: str
+    source: str
+    required: float | None
+    given: float | None
+    status: str                       # pass / fail / unknown
+    reason: str = ""
+    gains: str = "scenario"
+    paper: bool = False               # the paper's own condition
+    drone: int | None = None
+    axis: str | None = None
+    group: str = ""
+
+    @property
+    def margin(self) -> float | None:
+        if self.required is None or self.given is None:
+            return None
+        return self.given - self.required
+
+    def to_dict(self) -> dict:
+        return {"condition": self.condition, "source": self.source, "required": self.required, "given": self.given,
+                "margin": self.margin, "status": self.status, "reason": self.reason, "gains": self.gains,
+                "paper": self.paper, "drone": self.drone, "axis": self.axis, "group": self.group}
+
+
+@dataclass(frozen=True)
+class Feasibility:
+    """The feasibility table of one gain set (the *result* of :func:`check`)."""
+
+    scenario: str
+    gains: str
+    rows: tuple
+    p_estimates: tuple = ()
+    notes: tuple = ()
+
+    def failed(self, ours_only: bool = True) -> list:
+        return [r for r in self.rows if r.status == "fail" and not (ours_only and r.paper)]
+
+    def unknown(self) -> list:
+        return [r for r in self.rows if r.status == "unknown"]
+
+    @property
+    def passed(self) -> bool:
+        """Every condition the analysis needs (the paper's own rows aside) passes."""
+        return not self.failed() and not [r for r in self.unknown() if not r.paper]
+
+    def to_json(self) -> list[dict]:
+        return [r.to_dict() for r in self.rows]
+
+    def by_group(self) -> dict:
+        out: dict = {}
+        for r in self.rows:
+            out.setdefault(r.group, []).append(r)
+        return out
+
+
+def _status(ok: bool) -> str:
+    return "pass" if ok else "fail"
+
+
+# ---------------------------------------------------------------------- the certificate's pivots
+def pivots(k_theta, k_omega, p_theta, p_omega, c, antisat: bool = True) -> list[tuple[str, float, float]]:
+    """The LDL pivots of ``M(0) = -(Q + 1/2 B K B^T)`` as ``(condition, required, given)``.
+
+    With the auxiliary system ``M(0) = [[K_theta, 0, 0, 0], [0, P_theta, -c, 0], [0, -c, K_omega - 1/2, 0],
+    [0, 0, 0, P_omega - 1/2]]`` (``symform.verify.lyapunov.conditions``; ``tests/test_gains.py`` compares):
+    pivots ``K_theta``, ``P_theta``, ``K_omega - 1/2 - c^2/P_theta``, ``P_omega - 1/2``. Without it
+    ``M(0) = diag(K_theta, K_omega - 1/2)`` (the cross terms ``c`` of ``A`` cancel in ``Q``).
+    """
+    if antisat:
+        return [("K_theta > 0", 0.0, k_theta), ("P_theta > 0", 0.0, p_theta),
+                ("P_theta (K_omega - 1/2) > c^2", c * c, p_theta * (k_omega - 0.5)),
+                ("P_omega > 1/2", 0.5, p_omega)]
+    return [("K_theta > 0", 0.0, k_theta), ("K_omega > 1/2", 0.5, k_omega)]
+
+
+# ---------------------------------------------------------------------- P of Lemma 1
+@dataclass(frozen=True)
+class PEstimate:
+    """A value of P (a bound on |Xi'|, Lemma 1) with how it was computed."""
+
+    method: str
+    horizon: float
+    value: np.ndarray            # (3,) per axis, rad/s^4
+    where: str = ""
+
+    @property
+    def max(self) -> float:
+        return float(np.max(self.value))
+
+
+def _leader_ddd(scenario):
+    """``t -> D''(t)`` along the leader (``Theta = Theta_0(t)``, ``Omega = Theta_0'(t)``), by automatic differentiation."""
+    t = ca.SX.sym("t")
+    th0 = scenario.leader.casadi(t)
+    dth0 = ca.jacobian(th0, t)
+    d = scenario.disturbance.casadi(th0, dth0, t)
+    dd = ca.jacobian(d, t)
+    ddd = ca.jacobian(dd, t)
+    return ca.Function("ddd_along_leader", [t], [ddd])
+
+
+def _max_over_time(f, T: float, points: int = 20001) -> tuple[np.ndarray, np.ndarray]:
+    """max over [0, T] of |f(t)| per component: a dense grid, then a bounded scalar search around each maximum."""
+    from scipy.optimize import minimize_scalar
+
+    ts = np.linspace(0.0, T, points)
+    vals = np.abs(np.array(f.map(points)(ts.reshape(1, -1))))          # (3, points)
+    out = vals.max(axis=1)
+    at = ts[vals.argmax(axis=1)]
+    h = T / (points - 1)
+    for k in range(vals.shape[0]):
+        j = int(vals[k].argmax())
+        lo, hi = max(0.0, ts[j] - h), min(T, ts[j] + h)
+        if hi > lo:
+            res = minimize_scalar(lambda s: -abs(float(f(s)[k])), bounds=(lo, hi), method="bounded",
+                                  options={"xatol": 1e-12 * max(1.0, T)})
+            if -res.fun > out[k]:
+                out[k], at[k] = -res.fun, res.x
+    return out, at
+
+
+def lemma1_p(scenario, horizon: float | None = None, result=None) -> list[PEstimate]:
+    """P >= sup |D''|: the part of ``Xi' `` (Lemma 1, corrected sign: ``Xi = beta - D' - beta'``) given by the models.
+
+    ``beta`` (the differentiator's error) is taken as 0 (an exact differentiator), so each
+    estimate is the *model part* of ``P``; Lemma 1 needs at least it. Methods:
+
+    ``along the leader`` (a priori): ``D(Theta_0(t), Theta_0'(t), t)`` differentiated twice in
+    ``t`` by CasADi's automatic differentiation (the leader's third derivative enters through
+    ``Omega'' = Theta_0'''``), maximised over ``[0, horizon]`` (dense grid + bounded search).
+
+    ``along the run`` (measured, when ``result`` is given): central second differences of the
+    stored ``D`` at the sample step.
+    """
+    T = float(scenario.sim.horizon if horizon is None else horizon)
+    g = _leader_ddd(scenario)
+    val, at = _max_over_time(g, T)
+    out = [PEstimate("along the leader (automatic differentiation, a priori)", T, val,
+                     f"max at t = {', '.join(f'{x:.4g}' for x in at)} s")]
+    if result is not None:
+        d = result.signal("d")
+        h = float(result.time[1] - result.time[0])
+        ddd = (d[2:] - 2 * d[1:-1] + d[:-2]) / h ** 2
+        out.append(PEstimate(f"along the run (central differences of the stored D, step {h:g} s; measured)",
+                             float(result.time[-1]), np.abs(ddd).max(axis=(0, 1))))
+    return out
+
+
+def p_of_horizon(scenario, horizons=(1, 2, 5, 10, 20, 50, 100, 200)) -> dict:
+    """P(T) along the leader at several horizons, and whether a finite P exists on an unbounded horizon.
+
+    Returns ``{"horizons": [...], "P": [...], "bounded": bool, "statement": str}``: ``bounded`` is
+    False when P keeps growing over the last doublings (``P(2T) / P(T) > 1.05`` for the last two
+    pairs of doubling horizons), which the paper's ``D = 0.3 sin(phi t) + ...`` does (its ``D''``
+    contains ``t`` and ``t^2`` amplitudes).
+    """
+    hs = [float(h) for h in horizons]
+    ps = [lemma1_p(scenario, h)[0].max for h in hs]
+    g = _leader_ddd(scenario)
+    big = [_max_over_time(g, hs[-1] * m)[0].max() for m in (2.0, 4.0)]
+    growth = [big[0] / max(ps[-1], 1e-300), big[1] / max(big[0], 1e-300)]
+    bounded = not all(r > 1.05 for r in growth)
+    if bounded:
+        words = (f"P(T) levels off: P({hs[-1]:g}) = {ps[-1]:.4g}, P({2 * hs[-1]:g}) = {big[0]:.4g}, "
+                 f"P({4 * hs[-1]:g}) = {big[1]:.4g} along the leader")
+    else:
+        words = (f"no finite P exists on an unbounded horizon: along the leader P(T) keeps growing "
+                 f"(P({hs[-1]:g}) = {ps[-1]:.4g}, P({2 * hs[-1]:g}) = {big[0]:.4g}, P({4 * hs[-1]:g}) = {big[1]:.4g}; "
+                 f"x{growth[0]:.2f} and x{growth[1]:.2f} per doubling): the disturbance's D'' has amplitudes that grow "
+                 f"with t, so Lemma 1 can hold only on a finite horizon")
+    return {"horizons": hs, "P": ps, "bounded": bounded, "statement": words}
+
+
+@dataclass(frozen=True)
+class DistSup:
+    """sup |D_k| over a box of states and times, per axis."""
+
+    value: np.ndarray
+    method: str
+
+
+def disturbance_sup(scenario, horizon: float | None = None, samples: int = 20000, seed: int = 0) -> DistSup:
+    """``sup |D_k|`` over ``Theta`` in the envelope (default ``[-pi, pi]``), ``Omega`` in the envelope
+    (default ``[-10, 10]`` rad/s) and ``t`` in ``[0, horizon]``: random samples polished by L-BFGS-B
+    (a numerical maximum, i.e. a lower estimate of the sup; exact for sums of bounded terms whose maxima
+    are attained, as the paper's)."""
+    from scipy.optimize import minimize
+
+    T = float(scenario.sim.horizon if horizon is None else horizon)
+    env = scenario.sim.envelope
+    th_b = float(env.theta) if env is not None and getattr(env, "theta", None) is not None else math.pi
+    om_b = float(env.omega) if env is not None and getattr(env, "omega", None) is not None else 10.0
+    f = scenario.disturbance.function()
+    rng = np.random.default_rng(seed)
+    lo = np.array([-th_b] * 3 + [-om_b] * 3 + [0.0])
+    hi = np.array([th_b] * 3 + [om_b] * 3 + [T])
+    X = lo + (hi - lo) * rng.random((samples, 7))
+    vals = np.abs(np.array(f.map(samples)(X[:, :3].T, X[:, 3:6].T, X[:, 6:].T)))     # (3, samples)
+    out = vals.max(axis=1)
+    for k in range(3):
+        for j in np.argsort(vals[k])[-5:]:
+            res = minimize(lambda x: -abs(float(f(x[:3], x[3:6], x[6])[k])), X[j], method="L-BFGS-B",
+                           bounds=list(zip(lo, hi)))
+            out[k] = max(out[k], -res.fun)
+    return DistSup(out, f"numerical maximum over |Theta| <= {th_b:.4g} rad, |Omega| <= {om_b:g} rad/s, "
+                        f"t in [0, {T:g}] s ({samples} samples + L-BFGS-B)")
+
+
+# ---------------------------------------------------------------------- Levant
+def levant_check(diff, lipschitz: float) -> list[tuple[str, float, float, str]]:
+    """Levant's ``rho_k >= lambda_k L^{1/(k+1)}`` for the form and gain indexing in use.
+
+    ``rho_k`` in Levant's numbering (``rho_0`` on the discontinuous term) is the paper's ``rho_k``
+    with ``gain_index = "levant"`` and ``rho_(n-k)`` with ``"top-down"``. Recursive form (Levant 2003):
+    exponent ``1/(k+1)``. Non-recursive form (Levant 2005): the gain of ``z_j'`` is
+    ``lambda_(n-j) L^{(j+1)/(n+1)}``, i.e. exponent ``(n-k+1)/(n+1)`` in the Levant numbering
+    ``k = n - j``. Returns ``(condition, required, given, source)`` per ``k`` (the smallest ``rho`` over axes).
+    """
+    n = diff.order
+    lam, source = LEVANT_SETS[diff.form]
+    rho = diff.rho_array                                             # (n + 1, 3), the paper's rho_0..rho_n
+    lev = rho if diff.gain_index == "levant" else rho[::-1]          # Levant numbering: index 0 = discontinuous
+    rows = []
+    for k in range(n + 1):
+        if diff.form == "recursive":
+            expo = 1.0 / (k + 1)
+        else:
+            # non-recursive, Levant 2005: z_j' = -lambda_{n-j} L^{(j+1)/(n+1)} |e|^{(n-j)/(n+1)} ...; in the
+            # Levant numbering k = n - j (k = 0 the discontinuous term): exponent (n - k + 1)/(n + 1)
+            expo = (n - k + 1) / (n + 1)
+        req = lam[k] * lipschitz ** expo
+        rows.append((f"rho_{k} >= lambda_{k} L^{expo:.4g} (Levant numbering)", req, float(lev[k].min()), source))
+    return rows
+
+
+def _admitted_l(diff) -> float:
+    """The largest L for which the scenario's rho satisfy Levant's condition."""
+    n = diff.order
+    lam, _ = LEVANT_SETS[diff.form]
+    rho = diff.rho_array
+    lev = rho if diff.gain_index == "levant" else rho[::-1]
+    out = math.inf
+    for k in range(n + 1):
+        expo = 1.0 / (k + 1) if diff.form == "recursive" else (n - k + 1) / (n + 1)
+        out = min(out, (float(lev[k].min()) / lam[k]) ** (1.0 / expo))
+    return out
+
+
+# ---------------------------------------------------------------------- the table
+def _simulate(scenario, protocol="SIDO", horizon=None, backend=None):
+    from .simulate import simulate
+
+    f = scenario.formation(protocol, omega_dot="exact", with_faults=False)
+    sim = scenario.sim
+    T = sim.horizon if horizon is None else horizon
+    return simulate(f, f.initial_state(scenario.theta0, scenario.omega0), dt=sim.dt, horizon=T,
+                    sample_every=sim.sample_every, method=sim.method, backend=backend,
+                    meta={"scenario": scenario.name})
+
+
+def check(scenario, *, protocol: str = "SIDO", result=None, gains_label: str = "scenario",
+          horizons=(1, 2, 5, 10, 20, 50, 100, 200), simulate_run: bool = True) -> Feasibility:
+    """The feasibility table of ``scenario``'s gains (see module docstring).
+
+    Parameters
+    ----------
+    result : SimulationResult, optional
+        A fault-free run of ``protocol`` in the exact mode, for the measured rows (P along the run,
+        the law's peak torque); simulated when None and ``simulate_run``; otherwise those rows are
+        ``unknown``.
+    """
+    from . import stability
+    from .verify import audit as _audit
+
+    cfg = scenario.protocol(protocol)
+    if result is None and simulate_run:
+        result = _simulate(scenario, protocol)
+    topo = scenario.topology
+    rows: list[Condition] = []
+    lab = gains_label
+    # certificate pivots and the paper's conditions
+    for i in range(scenario.n):
+        g, c = scenario.gains[i], float(topo.gain_sum[i])
+        for k, a in enumerate(AXES):
+            for cond, req, giv in pivots(g.k_theta[k], g.k_omega[k], g.p_theta[k], g.p_omega[k], c, cfg.antisat):
+                rows.append(Condition(cond, "ours: LDL pivot of M(0), V = 1/2 ||z||^2 (symform.verify.lyapunov)",
+                                      req, giv, _status(giv > req), gains=lab, drone=i + 1, axis=a,
+                                      group="certificate"))
+            for cond, req, giv in (("K_omega - 1/2 > 0", 0.5, g.k_omega[k]), ("P_omega - 1/2 > 0", 0.5, g.p_omega[k])):
+                if cond.startswith("P") and not cfg.antisat:
+                    continue
+                rows.append(Condition(cond, "paper: " + _audit.REF_CONDITIONS.split("\n")[0], req, giv,
+                                      _status(giv > req), gains=lab, paper=True, drone=i + 1, axis=a,
+                                      reason="the paper's conditions do not imply M(0) > 0 (symform verify, "
+                                             "gain_conditions)", group="certificate"))
+    # Lemma 1
+    ests = lemma1_p(scenario, result=result)
+    P = max(e.max for e in ests)
+    growth = p_of_horizon(scenario, horizons)
+    if cfg.observer:
+        h1 = min(min(g.h1) for g in scenario.gains)
+        h2 = min(min(g.h2) for g in scenario.gains)
+        src = "paper: Lemma 1 (Levant's super-twisting conditions as the paper states them)"
+        why = ("P = max over the methods of sup |D''| (model part of |Xi'|, differentiator error taken as 0): "
+               + "; ".join(f"{e.method}: {e.max:.4g}" for e in ests) + f" on [0, {scenario.sim.horizon:g}] s. "
+               + growth["statement"])
+        rows.append(Condition("h1 >= 1.5 sqrt(P)", src, 1.5 * math.sqrt(P), h1, _status(h1 >= 1.5 * math.sqrt(P)),
+                              why, lab, group="lemma1"))
+        rows.append(Condition("h2 >= 1.1 P", src, 1.1 * P, h2, _status(h2 >= 1.1 * P), why, lab, group="lemma1"))
+        # differentiator
+        L = P
+        for cond, req, giv, source in levant_check(scenario.differentiator, L):
+            rows.append(Condition(cond, source, req, giv, _status(giv >= req),
+                                  f"L estimated as P = {L:.4g} (mu_0' = D~ in the exact mode, so |mu_0'''| = |D~''| "
+                                  f">= its model part |D''| while D^'' is small); the scenario's rho admit L <= "
+                                  f"{_admitted_l(scenario.differentiator):.3g}; form {scenario.differentiator.form}, "
+                                  f"gain_index {scenario.differentiator.gain_index}", lab, group="differentiator"))
+    # Assumption 4
+    s = topo.sigma_min
+    rows.append(Condition("sigma_min(L + B) > 0", "paper: Assumption 4 (the leader reaches every follower)", 0.0, s,
+                          _status(s > 1e-12), gains=lab, group="graph"))
+    # step size
+    lim = stability.step_limit(topo, scenario.gains, scenario.sim.method if scenario.sim.method in ("rk4", "euler")
+                               else "rk4", antisat=cfg.antisat)
+    fixed = scenario.sim.method in ("rk4", "euler")
+    rows.append(Condition(f"dt <= dt_max ({lim.method})", "ours: symform.stability (linearised error dynamics)",
+                          lim.dt_max, scenario.sim.dt,
+                          _status(scenario.sim.dt <= lim.dt_max) if fixed else "unknown",
+                          lim.message(scenario.sim.dt, field="simulation.dt") if fixed else
+                          f"method {scenario.sim.method} is adaptive", lab, group="step"))
+    # torque budget
+    ds = disturbance_sup(scenario)
+    lead = scenario.leader.function()
+    ts = np.linspace(0, scenario.sim.horizon, 2001)
+    acc0 = np.abs(np.array(lead.map(len(ts))(ts.reshape(1, -1))[2])).max(axis=1)
+    peak = None
+    if result is not None:
+        peak = result.aggregate("u_cmd_max").max(axis=0)              # (N, 3)
+    for i in range(scenario.n):
+        d = scenario.drones[i]
+        room = np.minimum(-d.u_lower, d.u_upper)
+        for k, a in enumerate(AXES):
+            need = float(d.inertia[k] * (ds.value[k] + acc0[k]))
+            rows.append(Condition("J (sup |D| + sup |Theta_0''|) <= bound (steady state)",
+                                  "ours: the torque that cancels D and follows the leader (a priori, models)",
+                                  need, float(room[k]), _status(need <= room[k]),
+                                  f"sup |D_k| = {ds.value[k]:.4g} ({ds.method}); sup |Theta_0''| = {acc0[k]:.4g}; "
+                                  "the Coriolis term F vanishes at equal rates and is left out",
+                                  lab, drone=i + 1, axis=a, group="torque"))
+            if peak is None:
+                rows.append(Condition("max |U| commanded <= bound", "measured (law's peak over the run)", float(room[k]),
+                                      None, "unknown", "no run", lab, drone=i + 1, axis=a, group="torque"))
+            else:
+                rows.append(Condition("max |U| commanded <= bound", f"measured (law's peak over [0, {result.time[-1]:g}] s)",
+                                      float(peak[i, k]), float(room[k]), _status(peak[i, k] <= room[k]),
+                                      "required = the law's peak, given = the bound", lab, drone=i + 1, axis=a,
+                                      group="torque"))
+    notes = (growth["statement"],)
+    return Feasibility(scenario.name, lab, tuple(rows), tuple(ests), notes)
+
+
+# ---------------------------------------------------------------------- design
+OBJECTIVES = ("bound", "error")
+
+
+@dataclass(frozen=True)
+class Design:
+    """Designed gains, their feasibility table and the confirming simulation (the *result* of :func:`design`)."""
+
+    scenario: object
+    objective: str
+    feasibility: Feasibility
+    objective_value: float
+    search: list = field(default_factory=list)      # (scale, peak torque ratio, objective)
+    conflicts: tuple = ()
+    metrics: object = None
+    result: object = None
+    observer_convergence: dict = field(default_factory=dict)
+
+    @property
+    def gains(self):
+        return self.scenario.gains[0]
+
+    @property
+    def feasible(self) -> bool:
+        return self.feasibility.passed
+
+
+def _apriori_bound(scenario, protocol="SIDO") -> float:
+    """The a priori linear bound with ``|D~| <= sup |D|`` (no credit for the observer), limsup form, rad."""
+    from .bounds import l1_norm
+    from .linear import axis_matrices
+
+    cfg = scenario.protocol(protocol)
+    ds = disturbance_sup(scenario, samples=4000).value
+    Minv = np.abs(np.linalg.inv(scenario.topology.l_plus_b))
+    l1 = np.zeros((scenario.n, 3))
+    for i in range(scenario.n):
+        g, d, c = scenario.gains[i], scenario.drones[i], float(scenario.topology.gain_sum[i])
+        for k in range(3):
+            A, B, C = axis_matrices(g.k_theta[k], g.k_omega[k], g.p_theta[k], g.p_omega[k], c, 1 / d.inertia[k],
+                                    cfg.antisat)
+            l1[i, k] = l1_norm(A, B[:, 0], C[0])
+    return float(np.sqrt(np.sum((Minv @ (l1 * ds[None])) ** 2)))
+
+
+def design(scenario, *, objective: str = "bound", protocol: str = "SIDO", margin: float = 1.2,
+           probe_horizon: float = 0.2, confirm_horizon: float | None = None, progress=None) -> Design:
+    """Gains passing every feasibility row, torques inside their bounds, minimising ``objective``.
+
+    Method (identical gains for every drone and axis):
+
+    1. observer and differentiator from the conditions they must meet: ``h1 = 1.5 sqrt(P) margin``,
+       ``h2 = 1.1 P margin``, ``rho_k = lambda_k L^{1/(k+1)} margin`` (Levant numbering) with ``P = L`` the
+       model part of ``|Xi'|`` over the horizon (:func:`lemma1_p`);
+    2. ``K_theta = K_omega = s`` and ``P_omega = max(1, paper's)``, ``P_theta`` the smallest that passes
+       the certificate's pivot with ``margin``, ``P_theta (K_omega - 1/2) >= margin c_max^2``;
+    3. both objectives (``bound``: the a priori linear bound with ``|D~| <= sup |D|``; ``error``: the
+       simulated steady-state error) decrease with ``s``, so the optimum is the largest ``s`` whose
+       commanded torque stays inside the bounds (probe simulations of ``probe_horizon`` s, where the
+       peak occurs) and whose step limit admits the scenario's ``dt``: found by ``scipy.optimize.brentq``
+       on ``log s``;
+    4. the designed scenario is simulated over ``confirm_horizon`` (default: the scenario's) and its
+       feasibility table built from that run.
+    """
+    from scipy.optimize import brentq
+
+    from . import metrics as metrics_mod
+    from . import stability
+    from .law import Gains
+    from .observer import DifferentiatorConfig
+
+    if objective not in OBJECTIVES:
+        raise ParameterError(f"objective: expected one of {', '.join(map(repr, OBJECTIVES))}, received {objective!r}")
+    say = progress or (lambda s: None)
+    cfg = scenario.protocol(protocol)
+    P = max(e.max for e in lemma1_p(scenario))
+    diff0 = scenario.differentiator
+    n = diff0.order
+    lam, _ = LEVANT_SETS[diff0.form]
+    expo = [1.0 / (k + 1) if diff0.form == "recursive" else (n - k + 1) / (n + 1) for k in range(n + 1)]
+    lev = [lam[k] * P ** expo[k] * margin for k in range(n + 1)]
+    rho = lev if diff0.gain_index == "levant" else lev[::-1]
+    diff = DifferentiatorConfig(order=n, rho=tuple(rho), form=diff0.form, gain_index=diff0.gain_index,
+                                output=diff0.output)
+    h1, h2 = 1.5 * math.sqrt(P) * margin, 1.1 * P * margin
+    cmax = float(np.max(scenario.topology.gain_sum))
+    p_omega = max(1.0, max(max(g.p_omega) for g in scenario.gains))
+    g_paper = scenario.gains[0]
+
+    def gains_for(s: float) -> Gains:
+        p_theta = max(min(g_paper.p_theta), margin * cmax ** 2 / (s - 0.5)) if s > 0.5 else math.inf
+        return Gains(k_theta=s, k_omega=s, p_theta=p_theta, p_omega=p_omega, h1=h1, h2=h2)
+
+    def scen(s: float):
+        return scenario.with_(gains=(gains_for(s),) * scenario.n, differentiator=diff,
+                              name=f"{scenario.name}-designed")
+
+    lim_dt = scenario.sim.dt
+    search = []
+
+    def peak_ratio(logs: float) -> float:
+        s = math.exp(logs)
+        sc = scen(s)
+        r = _simulate(sc, protocol, horizon=_grid(probe_horizon, sc), backend="vm")
+        peak = r.aggregate("u_cmd_max").max(axis=0)
+        room = np.array([np.minimum(-d.u_lower, d.u_upper) for d in sc.drones])
+        ratio = float(np.max(peak / room))
+        lim = stability.step_limit(sc.topology, sc.gains, "rk4", antisat=cfg.antisat).dt_max
+        search.append({"scale": s, "peak_over_bound": ratio, "dt_max": lim})
+        say(f"  K_theta = K_omega = {s:.4g}: peak |U| / bound = {ratio:.4g}, dt_max = {lim:.3g} s")
+        excess = ratio - 1.0 / margin ** 0.25          # keep the peak a little inside the bound
+        if lim < lim_dt:
+            excess = max(excess, 1.0)
+        return excess
+
+    lo, hi = math.log(1.0), math.log(max(max(g_paper.k_theta), 10.0))
+    f_lo, f_hi = peak_ratio(lo), peak_ratio(hi)
+    conflicts = []
+    if f_lo > 0:
+        conflicts.append("even K_theta = K_omega = 1 commands more torque than the bounds allow at the start")
+        s_best = 1.0
+    elif f_hi <= 0:
+        s_best = math.exp(hi)
+    else:
+        s_best = math.exp(brentq(peak_ratio, lo, hi, xtol=0.02))
+        # brentq's root may sit on the infeasible side: step back until feasible
+        while peak_ratio(math.log(s_best)) > 0:
+            s_best *= 0.97
+    sc = scen(s_best)
+    T = confirm_horizon or sc.sim.horizon
+    sc = sc.with_sim(horizon=T) if T != sc.sim.horizon else sc
+    say(f"confirming K_theta = K_omega = {s_best:.4g} over {T:g} s")
+    res = _simulate(sc, protocol)
+    met = metrics_mod.compute(res, sc.sim.window_start, sc.sim.dtilde_threshold)
+    feas = check(sc, protocol=protocol, result=res, gains_label="designed")
+    if objective == "bound":
+        value = _apriori_bound(sc, protocol)
+    else:
+        value = float(max(max(d.tracking_error_max) for d in met.drones))
+    conv = {"threshold": sc.sim.dtilde_threshold,
+            "times": [d.dtilde_convergence_time for d in met.drones],
+            "dtilde_max_window": [max(d.dtilde_max_window) for d in met.drones]}
+    for r in feas.failed():
+        conflicts.append(f"{r.condition} (drone {r.drone}, {r.axis}): required {r.required:.4g}, given {r.given:.4g}"
+                         if r.required is not None and r.given is not None else r.condition)
+    return Design(sc, objective, feas, value, search, tuple(conflicts), met, res, conv)
+
+
+def _grid(T: float, sc) -> float:
+    """``T`` rounded up to a whole number of stored samples of ``sc``."""
+    step = sc.sim.dt * sc.sim.sample_every
+    return max(step, math.ceil(T / step - 1e-9) * step)
+
