@@ -56,10 +56,10 @@ from .layout import AXES
 from .linear import axis_matrices, output_map, signals_from_result
 
 __all__ = ["Bound", "BoundReport", "l1_norm", "hinf_norm", "impulse_grid", "certify_identity_v",
-           "optimise_v", "VCertificate", "compute", "exact_psd", "window_inputs"]
+           "optimise_v", "VCertificate", "compute", "exact_psd", "window_inputs", "gain_sweep", "LEAD_TIMES"]
 
 #: Relative margin added to the numerical L1 norms (trapezoid on a grid of <= 2 % of the fastest
-#: time constant; the quadrature error measured against a 10x finer grid is below 1e-5).
+#: time constant: the trapezoid error is about (step |lambda|)^2 / 12 <= 4e-5, covered 25 times).
 L1_MARGIN = 1e-3
 
 
@@ -564,7 +564,7 @@ def compute(scenario, result, protocol: str = "SIDO", *, window_start: float | N
         extra={"lead_time": lin["lead"], "per_component_bound": b_ik.tolist(), "per_component_measured": track_max.tolist(),
                "component_holds": bool(np.all(b_ik >= track_max))}))
     # a priori: COM has D~ = -D
-    if dist_sup is None:
+    if dist_sup is None and not cfg.observer:
         from .gains import disturbance_sup
 
         ds = disturbance_sup(scenario)
@@ -685,3 +685,31 @@ def _linear_bounds(scenario, protocol, sig, W, antisat, Minv, result, bounds_loh
             "rms_bound": rms_bound, "lead": best["lead"], "dbar": best["dbar"], "ubar": best["ubar"],
             "free_sup_start": best["free_sup"]}
 
+
+
+def gain_sweep(scenario, values, gain: str = "k_theta", protocol: str = "SIDO", *, horizon: float | None = None,
+               backend: str | None = None, optimise: bool = True, progress=None) -> list[dict]:
+    """Bounds and measured error over a range of one gain (every drone and axis), the others as in ``scenario``.
+
+    Returns one dict per value: ``{gain, value, measured, <bound name>: value, ...}``; each run is the
+    fault-free ``protocol`` in the exact mode over ``horizon`` (default: the scenario's).
+    """
+    from dataclasses import replace
+
+    from .gains import _simulate
+    from .law import Gains
+
+    if gain not in Gains.NAMES:
+        raise ParameterError(f"gain: expected one of {', '.join(Gains.NAMES)}, received {gain!r}")
+    say = progress or (lambda s: None)
+    sc0 = scenario.with_sim(horizon=horizon) if horizon is not None else scenario
+    out = []
+    for v in values:
+        sc = sc0.with_(gains=tuple(replace(g, **{gain: (float(v),) * 3}) for g in sc0.gains))
+        res = _simulate(sc, protocol, backend=backend)
+        rep = compute(sc, res, protocol, optimise=optimise)
+        row = {"gain": gain, "value": float(v), "measured": rep.measured_max}
+        row.update({b.name: b.value for b in rep.bounds})
+        out.append(row)
+        say(f"  {gain} = {v:g}: measured {rep.measured_max:.3g} rad, linear bound {row['linear_peak_a_posteriori']:.3g}")
+    return out

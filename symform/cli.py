@@ -148,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: Modules that add a subcommand through ``register(subparsers)``.
-EXTENSIONS = ("symform.verify.cli", "symform.codegen.cli")
+EXTENSIONS = ("symform.verify.cli", "symform.codegen.cli", "symform.gains_cli")
 
 
 def main(argv: list[str] | None = None) -> int:
