@@ -203,3 +203,14 @@ def test_cli_bound(tmp_path, capsys):
     rows = json.loads(out.read_text())
     assert {"name", "value", "assumptions", "constants_from", "measured", "ratio"} <= set(rows[0])
     assert "linear_peak_a_posteriori" in capsys.readouterr().out
+
+
+def test_cli_design(tmp_path, capsys):
+    f = tmp_path / "tiny.toml"
+    f.write_text(TINY, encoding="utf-8")
+    out = tmp_path / "d.json"
+    assert main(["gains", "design", "--scenario", str(f), "--json", str(out), "--strict"]) == 0
+    d = json.loads(out.read_text())
+    assert d["gains"]["k_theta"] < 500 and not d["conflicts"]
+    assert main(["gains", "design", "--scenario", str(f), "--objective", "fastest"]) == 2
+    assert "objective" in capsys.readouterr().err

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-__all__ = ["feasibility_section", "bounds_section", "write_json", "cell"]
+__all__ = ["feasibility_section", "bounds_section", "write_json", "paper_sections", "cell"]
 
 
 def cell(text) -> str:
@@ -132,3 +132,28 @@ def write_json(out: str | Path, feasibility=(), bounds=()) -> list[Path]:
         rows = [dict(b.to_dict(), gains=label) for label, rep in bounds for b in rep.bounds]
         paths.append(write_text(out / "bounds.json", json.dumps(rows, indent=1, default=float) + "\n"))
     return paths
+
+
+def paper_sections(scenario, result, out: str | Path, *, protocol: str = "SIDO", design: bool = True,
+                   progress=None, level: int = 2) -> str:
+    """Both sections for the report of ``scenario``, from its run ``result`` (fault-free ``protocol``, exact mode).
+
+    Builds the feasibility table of the scenario's gains, designs gains (:func:`symform.gains.design`,
+    simulated over the scenario's horizon), computes the bounds of both gain sets and writes
+    ``feasibility.json`` and ``bounds.json`` into ``out``. Returns the Markdown of the two sections.
+    """
+    from .. import bounds as bounds_mod
+    from .. import gains as gains_mod
+
+    say = progress or (lambda s: None)
+    say("gain feasibility and bounds")
+    feas = gains_mod.check(scenario, protocol=protocol, result=result, gains_label="scenario")
+    reps = [("scenario gains", bounds_mod.compute(scenario, result, protocol))]
+    tables = [feas]
+    d = None
+    if design:
+        d = gains_mod.design(scenario, protocol=protocol, progress=say)
+        tables.append(d.feasibility)
+        reps.append(("designed gains", bounds_mod.compute(d.scenario, d.result, protocol)))
+    write_json(out, feasibility=tables, bounds=reps)
+    return feasibility_section(tables, d, level) + "\n" + bounds_section(reps, level=level)
