@@ -2,7 +2,8 @@
 
     python analysis/stability_bound_report.py [--scenario paper|FILE.toml] [--out reports/bounds] [--quick]
 
-Writes ``bounds.json`` (every bound of :func:`symform.bounds.compute` for the scenario's gains),
+Writes ``bounds.json`` (every bound of :func:`symform.bounds.compute` for the scenario's gains, under
+``--protocol`` and, when the scenario has it, COM, whose linear bound is also a priori),
 ``bound_vs_gain.csv`` / ``.png`` (bounds and measured error over a range of K_theta) and
 ``bounds.md`` (the report section). ``--quick`` shortens the runs to 0.4 s (window [0.2, 0.4] s)
 and sweeps three values: the size the tests run.
@@ -32,10 +33,13 @@ def main(argv: list[str] | None = None) -> int:
         sc = sc.with_sim(horizon=0.4, dt=1e-4, sample_every=10, window_start=None)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"simulating {args.protocol} of {sc.name!r} over {sc.sim.horizon:g} s", flush=True)
-    res = gains._simulate(sc, args.protocol, backend="vm" if args.quick else None)
-    rep = bounds.compute(sc, res, args.protocol)
-    gains_md.write_json(out, bounds=[("scenario", rep)])
+    reps = []
+    protos = [args.protocol] + [p for p in ("COM",) if p != args.protocol and p in [c.name for c in sc.protocols]]
+    for proto in protos:            # COM: D~ = -D is bounded by the model, so its linear bound is also a priori
+        print(f"simulating {proto} of {sc.name!r} over {sc.sim.horizon:g} s", flush=True)
+        res = gains._simulate(sc, proto, backend="vm" if args.quick else None)
+        reps.append((f"scenario gains, {proto}", bounds.compute(sc, res, proto)))
+    gains_md.write_json(out, bounds=reps)
     k0 = float(sc.gains[0].k_theta[0])
     values = [k0 / 4, k0, 2 * k0] if args.quick else [k0 / 10, k0 / 4, k0 / 2, k0, 2 * k0]
     rows = bounds.gain_sweep(sc, values, "k_theta", args.protocol, backend="vm" if args.quick else None,
@@ -46,8 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     w.writerows(rows)
     write_text(out / "bound_vs_gain.csv", buf.getvalue())
     _figure(rows, out / "bound_vs_gain.png")
-    write_text(out / "bounds.md", gains_md.bounds_section([("scenario gains", rep)], figure="bound_vs_gain.png") + "\n")
-    for b in rep.bounds:
+    write_text(out / "bounds.md", gains_md.bounds_section(reps, figure="bound_vs_gain.png") + "\n")
+    for b in [b for _, r in reps for b in r.bounds]:
         print(f"{b.name:28s} {b.value if b.value is not None else float('nan'):.4g} rad  ratio "
               f"{b.ratio if b.ratio is not None else float('nan'):.4g}  {b.status}")
     print(f"wrote {out}/bounds.json, bound_vs_gain.csv, bound_vs_gain.png, bounds.md")

@@ -53,7 +53,7 @@ from scipy.linalg import expm
 
 from .errors import ParameterError
 from .layout import AXES
-from .linear import axis_matrices, output_map, signals_from_result
+from .linear import axis_matrices, signals_from_result
 
 __all__ = ["Bound", "BoundReport", "l1_norm", "hinf_norm", "impulse_grid", "certify_identity_v",
            "optimise_v", "VCertificate", "compute", "exact_psd", "window_inputs", "gain_sweep", "LEAD_TIMES"]

@@ -372,8 +372,8 @@ def check(scenario, *, protocol: str = "SIDO", result=None, gains_label: str = "
     lim = stability.step_limit(topo, scenario.gains, scenario.sim.method if scenario.sim.method in ("rk4", "euler")
                                else "rk4", antisat=cfg.antisat)
     fixed = scenario.sim.method in ("rk4", "euler")
-    rows.append(Condition(f"dt <= dt_max ({lim.method})", "ours: symform.stability (linearised error dynamics)",
-                          lim.dt_max, scenario.sim.dt,
+    rows.append(Condition(f"dt_max ({lim.method}) >= dt", "ours: symform.stability (linearised error dynamics)",
+                          scenario.sim.dt, lim.dt_max,
                           _status(scenario.sim.dt <= lim.dt_max) if fixed else "unknown",
                           lim.message(scenario.sim.dt, field="simulation.dt") if fixed else
                           f"method {scenario.sim.method} is adaptive", lab, group="step"))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from symform import gains, graph, scenario as scn, stability
+from symform import gains, scenario as scn, stability
 from symform.cli import main
 from symform.law import PROTOCOLS
 from symform.model import Disturbance, Leader
@@ -132,8 +132,9 @@ def test_table_on_the_paper(paper_short):
     r = [x for x in feas.rows if x.condition.startswith("sigma_min")][0]
     assert abs(r.given - np.linalg.svd(sc.topology.l_plus_b, compute_uv=False).min()) <= 1e-15
     # the step-size limit is symform.stability's
-    r = [x for x in feas.rows if x.condition.startswith("dt <=")][0]
-    assert r.required == stability.step_limit(sc.topology, sc.gains, "rk4").dt_max and r.status == "pass"
+    r = [x for x in feas.rows if x.condition.startswith("dt_max")][0]
+    assert r.given == stability.step_limit(sc.topology, sc.gains, "rk4").dt_max and r.required == sc.sim.dt
+    assert r.status == "pass" and r.margin > 0
     # Lemma 1 fails with the paper's h (P = 1.217 over the scenario's 20 s horizon)
     h1 = [x for x in feas.rows if x.condition == "h1 >= 1.5 sqrt(P)"][0]
     assert h1.status == "fail" and abs(h1.required - 1.5 * math.sqrt(max(e.max for e in feas.p_estimates))) < 1e-12
