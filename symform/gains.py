@@ -180,6 +180,10 @@ def lemma1_p(scenario, horizon: float | None = None, result=None) -> list[PEstim
 
     ``along the run`` (measured, when ``result`` is given): central second differences of the
     stored ``D`` at the sample step.
+
+    Not offered: a maximum over a box of states. ``D''`` contains ``Omega'`` and ``Omega''``
+    (through ``dD/dOmega`` and the chain rule), which no model bounds a priori (``Omega''``
+    depends on the law's ``U'``), so a box would rest on measured ranges anyway.
     """
     T = float(scenario.sim.horizon if horizon is None else horizon)
     g = _leader_ddd(scenario)
@@ -352,7 +356,8 @@ def check(scenario, *, protocol: str = "SIDO", result=None, gains_label: str = "
         src = "paper: Lemma 1 (Levant's super-twisting conditions as the paper states them)"
         why = ("P = max over the methods of sup |D''| (model part of |Xi'|, differentiator error taken as 0): "
                + "; ".join(f"{e.method}: {e.max:.4g}" for e in ests) + f" on [0, {scenario.sim.horizon:g}] s. "
-               + growth["statement"])
+               + growth["statement"] + ". A box of states is not used: D'' involves Omega' and Omega'', "
+                 "which the models do not bound")
         rows.append(Condition("h1 >= 1.5 sqrt(P)", src, 1.5 * math.sqrt(P), h1, _status(h1 >= 1.5 * math.sqrt(P)),
                               why, lab, group="lemma1"))
         rows.append(Condition("h2 >= 1.1 P", src, 1.1 * P, h2, _status(h2 >= 1.1 * P), why, lab, group="lemma1"))

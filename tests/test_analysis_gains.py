@@ -39,3 +39,23 @@ def test_gain_feasibility_quick(tmp_path):
     assert d["feasible"] and d["metrics"]["drones"]
     md = (out / "gains.md").read_text()
     assert "## Gain feasibility" in md and "## Bounds" in md
+
+
+def test_report_sections_render_as_tables(tmp_path):
+    """The two report sections from a short paper run: JSON files with the issue's keys, and Markdown whose
+    tables Python-Markdown renders as tables (an unescaped | would turn them into paragraphs)."""
+    import markdown
+
+    from symform import scenario as scn
+    from symform.gains import _simulate
+    from symform.report import gains_md
+
+    sc = scn.paper().with_sim(horizon=0.1)
+    res = _simulate(sc, "SIDO", backend="vm")
+    md = gains_md.paper_sections(sc, res, tmp_path, design=False)
+    html = markdown.markdown(md, extensions=["tables"])
+    assert html.count("<table>") == 2 and "sup |D|" in html
+    feas = json.loads((tmp_path / "feasibility.json").read_text())
+    assert {"condition", "source", "required", "given", "margin", "status", "gains"} <= set(feas[0])
+    bnd = json.loads((tmp_path / "bounds.json").read_text())
+    assert {"name", "value", "assumptions", "constants_from", "measured", "ratio"} <= set(bnd[0])

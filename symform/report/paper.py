@@ -61,7 +61,7 @@ def _metrics_doc(runs: dict[str, Run]) -> dict:
 
 def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None] | None = print,
           realisable: bool = True, step_check_runs: bool = True, verify: bool = True,
-          verify_points: int = 2000) -> ReportFiles:
+          verify_points: int = 2000, gains_bounds: bool | None = None) -> ReportFiles:
     """Run the study and write the report.
 
     Parameters
@@ -75,6 +75,10 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
         Also run the ``estimated`` mode / the half-step check (both on by default).
     verify : bool
         Run the derivation audit (:mod:`symform.verify.audit`) and write ``verification.json``.
+    gains_bounds : bool, optional
+        Add the "Gain feasibility" and "Bounds" sections and write ``feasibility.json`` and
+        ``bounds.json`` (:mod:`symform.report.gains_md`; a gain design is simulated for them).
+        Default: as ``verify``.
 
     A scenario with ``[[faults]]`` also gets a "Faults" section (:mod:`symform.report.faults`:
     the metrics after the fault beside fault-free runs, the unreachable followers, a figure);
@@ -139,6 +143,12 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
         audit = audit_mod.run(scenario, n=verify_points, trajectory=traj, progress=say)
         audit.write(out / "verification.json")
 
+    gains_text = ""
+    if (verify if gains_bounds is None else gains_bounds) and "SIDO" in main and not scenario.faults:       # feasibility.json, bounds.json (symform.gains)
+        from .gains_md import paper_sections
+
+        gains_text = paper_sections(scenario, main["SIDO"].result, out, progress=say)
+
     say("writing figures")
     tables = [d for d in paperdata.TABLE_DRONES if d <= scenario.n] or [1]
     figs = (
@@ -169,6 +179,8 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
         }
     metrics_path = _write(out / "metrics.json", json.dumps(doc, indent=1, sort_keys=False) + "\n")
     md = _markdown(scenario, main, fine, real, checks, figs, time.perf_counter() - t_start, audit, fault_doc)
+    if gains_text:
+        md = md.replace("\n## Figures", "\n" + gains_text + "\n## Figures", 1) if "\n## Figures" in md else md + gains_text
     md_path = _write(out / "report.md", md)
     from .html import write_html
 
