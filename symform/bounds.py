@@ -34,7 +34,9 @@ The bounds (:func:`compute`), on the window ``[t0, T]`` of a run in the ``exact`
    the state ``z(t0)`` measured at the window's start; the 2-norm over drones and axes is
    compared with the measured ``max ||Theta - Theta_0||``. The convolution may start a lead time
    before the window (:data:`LEAD_TIMES`, inputs' sup's then taken from there): each lead gives a
-   valid bound, the smallest is reported. *A posteriori* with ``D~bar``,
+   valid bound, the smallest is reported. The free response is evaluated at the stored samples and, for the
+   modes the samples do not resolve (``|lambda| h > 0.05``), on a fine grid for 20 of their time
+   constants. *A posteriori* with ``D~bar``,
    ``Delta U-bar`` measured on the window; *a priori* for COM (``D~ = -D``, ``D~bar = sup |D|``
    over the models' box) when ``Delta U = 0`` on the window.
 5. **linear H-infinity** on the window's RMS: ``||e||_{L2} <= ||e_free||_{L2} + ||G||_inf ||w||_{L2}``
@@ -617,7 +619,7 @@ def _linear_bounds(scenario, protocol, sig, W, antisat, Minv, result, bounds_loh
     n_after = len(ts) - W.first_sample                          # samples in the window
     l1_d = np.zeros((n, 3))
     l1_u = np.zeros((n, 3))
-    cphi = {}                                                   # (i, k) -> (rel_times, C e^{A t}) on a shared grid
+    cphi = {}
     fast = 0.0
     mats = {}
     for i in range(n):
@@ -625,18 +627,25 @@ def _linear_bounds(scenario, protocol, sig, W, antisat, Minv, result, bounds_loh
             A, B, C, gk = _axis_params(scenario, i, k, antisat)
             mats[i, k] = (A, C)
             fast = max(fast, float(np.max(np.abs(np.linalg.eigvals(A)))))
+    # modes the stored samples do not resolve (|lambda| h > 0.05) are followed on a fine grid for 20 of
+    # their time constants after the convolution starts; slower ones are smooth between samples
+    # (interpolation error <= (|lambda| h)^2 / 8 < 3.2e-4 of their amplitude)
+    lams = np.concatenate([np.linalg.eigvals(A) for A, _ in mats.values()])
+    unresolved = [-x.real for x in lams if abs(x) * h_s > 0.05]
     dt_f = 1.0 / (50 * fast)
-    n_fine = int(math.ceil(6 * h_s / dt_f))
-    rel = np.concatenate([np.arange(n_fine) * dt_f, np.arange(len(ts)) * h_s])   # fine start, then the samples
+    span = max(6 * h_s, 20.0 / min(unresolved)) if unresolved else 0.0
+    n_span = int(math.ceil(span / dt_f)) if unresolved else 0
     cache: dict = {}
+    phis: dict = {}
     for (i, k), (A, C) in mats.items():
         key = A.tobytes() + C.tobytes()
         if key not in cache:
             Ai, Bi, Ci, gk = _axis_params(scenario, i, k, antisat)
-            rows = np.vstack([_c_powers(A, C[0], dt_f, n_fine), _c_powers(A, C[0], h_s, len(ts))])
-            cache[key] = (l1_norm(Ai, Bi[:, 0], Ci[0]), l1_norm(Ai, Bi[:, 1], Ci[0]), rows)
-        l1_d[i, k], l1_u[i, k], cp_ = cache[key]
-        cphi[i, k] = cp_                                                    # (len(rel), nf)
+            cache[key] = (l1_norm(Ai, Bi[:, 0], Ci[0]), l1_norm(Ai, Bi[:, 1], Ci[0]), _c_powers(A, C[0], h_s, len(ts)),
+                          expm(A * dt_f))
+        l1_d[i, k], l1_u[i, k], cp_, phi_f = cache[key]
+        cphi[i, k] = cp_                                                    # (n_s, nf): c e^{A k h}
+        phis[i, k] = phi_f
     first, dmax, umax, _, _ = _aggregates(result, W)
     lo, hi = bounds_lohi
     ubar_chunks = np.maximum(umax - np.minimum(-lo, hi)[None], 0.0)
@@ -647,12 +656,20 @@ def _linear_bounds(scenario, protocol, sig, W, antisat, Minv, result, bounds_loh
         if s0 < 0 or (best is not None and q == best["q"]):
             continue
         z0 = sig.z[s0].reshape(n, 3, nf)
-        lo_t, hi_t = q * h_s - 1e-12, q * h_s + (n_after - 1) * h_s + 1e-12
-        sel = (rel >= lo_t) & (rel <= hi_t)
+        m_f = min(n_span, int((n_after - 1) * h_s / dt_f))                 # fine points inside the window
         free_sup = np.zeros((n, 3))
         for k in range(3):
-            Y = np.array([cphi[j, k][sel] @ z0[j, k] for j in range(n)])      # (n, len)
-            free_sup[:, k] = np.max(np.abs(Minv @ Y), axis=1)
+            Y = np.array([cphi[j, k][q:q + n_after] @ z0[j, k] for j in range(n)])      # (n, n_after) at samples
+            sup = np.max(np.abs(Minv @ Y), axis=1)
+            if m_f > 0:
+                Yf = np.empty((n, m_f))
+                for j in range(n):
+                    r = cphi[j, k][q].copy()
+                    for step in range(m_f):
+                        Yf[j, step] = r @ z0[j, k]
+                        r = r @ phis[j, k]
+                sup = np.maximum(sup, np.max(np.abs(Minv @ Yf), axis=1))
+            free_sup[:, k] = sup
         dbar = dmax[s0:].max(axis=0)
         ubar = ubar_chunks[s0:].max(axis=0)
         const = np.abs(Minv) @ (l1_d * dbar) + np.abs(Minv) @ (l1_u * ubar)
@@ -662,14 +679,11 @@ def _linear_bounds(scenario, protocol, sig, W, antisat, Minv, result, bounds_loh
                     "ubar": ubar, "z0": z0}
     # the free response from the window's start on the stored samples (for the RMS bound)
     z0 = sig.z[W.first_sample].reshape(n, 3, nf)
-    sel = np.zeros(len(rel), dtype=bool)
-    sel[n_fine:n_fine + n_after] = True
-    free_on_samples = np.zeros((int(sel.sum()), n, 3))
+    free_on_samples = np.zeros((n_after, n, 3))
     for k in range(3):
-        Y = np.array([cphi[j, k][sel] @ z0[j, k] for j in range(n)])
+        Y = np.array([cphi[j, k][:n_after] @ z0[j, k] for j in range(n)])
         free_on_samples[:, :, k] = (Minv @ Y).T
     t_win = ts[W.first_sample:] - ts[W.first_sample]
-    free_on_samples = free_on_samples[:len(t_win)]
     free_sup, const = best["free_sup"], best["const"]
     # H-infinity on the window, the D~ and the Delta U blocks separately (triangle inequality)
     net = network_system(scenario, protocol)
