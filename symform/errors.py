@@ -7,11 +7,26 @@ problem before raising (see :class:`ProblemList`).
 """
 from __future__ import annotations
 
+import dataclasses
+import os
+import sys
+
 import numpy as np
 
 
 class SymformError(Exception):
-    """Base class of every symform exception."""
+    """Base class of every symform exception.
+
+    ``problems`` lists what was wrong, one string per problem (``"field: expected ...,
+    received ..."``): the items of a :class:`ProblemList`, or the message itself for an error
+    raised alone. Code that gathers nested errors reads it; nothing parses the message.
+    """
+
+    def __init__(self, *args, problems=None):
+        super().__init__(*args)
+        if problems is None:
+            problems = [str(args[0])] if args else []
+        self.problems = list(problems)
 
 
 class GraphError(SymformError, ValueError):
@@ -40,8 +55,8 @@ class IntegrationError(SymformError, RuntimeError):
     ``result`` holds what was computed up to the failure, when anything was.
     """
 
-    def __init__(self, message: str, result=None):
-        super().__init__(message)
+    def __init__(self, message: str, result=None, problems=None):
+        super().__init__(message, problems=problems)
         self.result = result
 
 
@@ -171,4 +186,23 @@ class ProblemList:
         if self.items:
             n = len(self.items)
             lines = "\n".join(f"  - {m}" for m in self.items)
-            raise cls(f"invalid {self.what} ({n} problem{'s' if n != 1 else ''}):\n{lines}")
+            raise cls(f"invalid {self.what} ({n} problem{'s' if n != 1 else ''}):\n{lines}", problems=self.items)
+
+    def extend(self, exc: Exception, prefix: str = "") -> None:
+        """Add the problems of a caught error (:attr:`SymformError.problems`, or its message)."""
+        for m in getattr(exc, "problems", None) or [str(exc)]:
+            self.note(m if not prefix or m.startswith(prefix.rstrip(": ")) else prefix + m)
+
+
+def outside_symform() -> int:
+    """The ``stacklevel`` of the first frame outside symform and :mod:`dataclasses`, for warnings.
+
+    Called by the function that calls :func:`warnings.warn`, so that the warning points at the
+    user's line whatever depth of symform lies between.
+    """
+    here = os.path.dirname(os.path.abspath(__file__)) + os.sep
+    skip = {"<string>", dataclasses.__file__}   # generated __init__, dataclasses.replace
+    frame, level = sys._getframe(1), 1          # level 1: the function that calls warnings.warn
+    while frame is not None and (frame.f_code.co_filename.startswith(here) or frame.f_code.co_filename in skip):
+        frame, level = frame.f_back, level + 1
+    return level
