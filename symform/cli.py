@@ -174,7 +174,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
 
 #: Modules that add a subcommand through ``register(subparsers)``.
-EXTENSIONS = ("symform.sweep_cli", "symform.verify.cli", "symform.codegen.cli")
+EXTENSIONS = ("symform.sweep_cli", "symform.verify.cli", "symform.codegen.cli", "symform.gains_cli")
 
 
 def main(argv: list[str] | None = None) -> int:
