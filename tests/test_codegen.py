@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 from codegen_support import (EPS32, build, needs_cc, needs_make, needs_valgrind, outputs_vector, random_case,
-                             running_error_bound)
+                             recording, running_error_bound)
 from symform import model, scenario
 from symform.codegen import cgen, discrete as D
 from symform.codegen.discrete import (FAULTS, ControllerInput, ControllerSpec, ControllerState, Discretisation,
@@ -486,10 +486,10 @@ def test_idle_message(tmp_path_factory):
 def test_regeneration_is_byte_identical(tmp_path):
     """Same inputs, same bytes: twice in this process, once in a fresh one with another hash seed."""
     spec = SPECS["float"]
-    a = cgen.generate(spec, tmp_path / "a")
-    b = cgen.generate(spec, tmp_path / "b")
-    code = ("import sys; from symform.codegen import cgen, discrete as D; "
-            "cgen.generate(D.ControllerSpec(precision='float'), sys.argv[1])")
+    a = cgen.generate(spec, tmp_path / "a", recording=recording(spec))
+    b = cgen.generate(spec, tmp_path / "b", recording=recording(spec))
+    code = ("import sys; from symform.codegen import cgen, sil, discrete as D; "
+            "s = D.ControllerSpec(precision='float'); cgen.generate(s, sys.argv[1], recording=sil.default_recording(s))")
     env = dict(os.environ, PYTHONHASHSEED="12345", PYTHONPATH=str(ROOT))
     subprocess.run([sys.executable, "-c", code, str(tmp_path / "c")], check=True, env=env, cwd=tmp_path)
     names = sorted(p.name for p in a.files)
@@ -524,16 +524,19 @@ def test_folder_is_self_contained_make_check(tmp_path_factory, tmp_path, name):
     got = cgen.read_outputs(subprocess.run(["./example", "example_input.txt"], cwd=dst, capture_output=True,
                                            text=True, check=True).stdout)
     want = cgen.read_outputs((dst / "example_output.txt").read_text())
-    rtol, atol = cgen.CHECK_TOL[name]
-    assert got.shape == want.shape == (100, 17)
-    assert np.all(np.abs(got - want) <= rtol * np.abs(want) + atol)
+    tol = cgen.read_outputs((dst / "example_tolerance.txt").read_text())
+    assert got.shape == want.shape == tol.shape == (100, 17)
+    # the derived tolerance (symform.codegen.errorbound.replay_tolerance): finite, exact on tick
+    # and fault, and met by the build
+    assert np.all(np.isfinite(tol)) and np.all(tol[:, :2] == 0)
+    assert np.all(np.abs(got - want) <= tol)
     if name == "double":
         assert np.array_equal(got, want)          # bit-identical replay on this platform
 
 
 def test_manifest_and_readme_describe_the_build(tmp_path_factory):
     spec = SPECS["float"]
-    folder = cgen.generate(spec, tmp_path_factory.mktemp("man"))
+    folder = cgen.generate(spec, tmp_path_factory.mktemp("man"), recording=recording(spec))
     man = json.loads(folder.file("controller.json").read_text())
     assert man["spec"]["precision"] == "float" and man["spec"]["max_in_degree"] == 2
     assert [f[0] for f in man["state"]] == list(D.DiscreteController(spec).state.names)
@@ -549,11 +552,13 @@ def test_manifest_and_readme_describe_the_build(tmp_path_factory):
 def test_generate_refuses_bad_arguments(tmp_path):
     with pytest.raises(ParameterError, match="ControllerSpec"):
         cgen.generate("SIDO", tmp_path)
+    with pytest.raises(ParameterError, match="recording: expected a sequence of ControllerInput"):
+        cgen.generate(ControllerSpec(), tmp_path)
     (tmp_path / "file").write_text("x")
     with pytest.raises(ParameterError, match="folder"):
         cgen.generate(ControllerSpec(), tmp_path / "file", recording=[])
     with pytest.raises(ParameterError, match="another spec"):
-        cgen.generate(ControllerSpec(), tmp_path / "g", controller=D.DiscreteController(SPECS["float"]))
+        cgen.generate(ControllerSpec(), tmp_path / "g", controller=D.DiscreteController(SPECS["float"]), recording=[])
 
 
 # ---------------------------------------------------------------------- CLI and benchmark
@@ -596,3 +601,67 @@ def test_callgrind_benchmark_counts_instructions(capsys):
     out = capsys.readouterr().out
     m = re.search(r"instructions per step: float (\d+)", out)
     assert m and 500 < int(m.group(1)) < 50000
+
+
+# ---------------------------------------------------------------------- float --check (issue 14, fix 1)
+RING = '''name = "ring5"
+description = "Five followers on a ring, two pinned, other gains and leader, a tilted start."
+protocols = ["SIDO", "IDO"]
+[graph]
+name = "ring"
+n = 5
+edges = [[0, 1], [0, 4], [1, 2], [2, 3], [3, 4], [4, 5], [5, 1, 0.5]]
+[gains]
+k_theta = 300.0
+k_omega = 400.0
+p_theta = 2.0
+p_omega = 1.5
+[leader]
+roll = "0.1*sin(t)"
+pitch = "0.15*cos(0.7*t)"
+yaw = "0.05*t"
+[initial]
+theta = 0.05
+omega = 0.1
+'''
+
+
+def _cli_check(tmp_path, capsys, scenario_arg: str, drone: int) -> str:
+    import argparse
+
+    from symform.codegen.cli import register
+
+    ap = argparse.ArgumentParser(prog="symform")
+    register(ap.add_subparsers(dest="command"))
+    args = ap.parse_args(["codegen", "--out", str(tmp_path / f"d{drone}"), "--scenario", scenario_arg,
+                          "--drone", str(drone), "--precision", "float", "--check"])
+    assert args.func(args) == 0
+    return capsys.readouterr().out
+
+
+@needs_cc
+@needs_make
+def test_float_check_passes_with_the_derived_tolerance(tmp_path, capsys):
+    """Drone 1 of the paper: the case whose fixed 0.002 |want| + 2e-6 tolerance failed (24 values,
+    largest error 8.4e-4 in msg.accel); with the derived per-value tolerance `make check` passes."""
+    out = _cli_check(tmp_path, capsys, "paper", 1)
+    m = re.search(r"100 steps, 0 values outside the derived tolerance.*largest \|got - want\| = ([\d.e+-]+)", out)
+    assert m, out
+    assert float(m.group(1)) > 1e-4      # the float drift is real: the tolerance is not a formality
+    tol = cgen.read_outputs((tmp_path / "d1" / "example_tolerance.txt").read_text())
+    want = cgen.read_outputs((tmp_path / "d1" / "example_output.txt").read_text())
+    # not vacuous: at most 10 % of the largest |value| of its column anywhere
+    assert np.all(tol <= 0.1 * np.max(np.abs(want), axis=0) + 1e-30)
+    assert "derived by symform from an error analysis" in (tmp_path / "d1" / "README.md").read_text()
+
+
+@pytest.mark.slow
+@needs_cc
+@needs_make
+@pytest.mark.parametrize("which,drone", [("paper", d) for d in (2, 3, 4)] + [("ring", d) for d in range(1, 6)])
+def test_float_check_passes_for_every_drone(tmp_path, capsys, which, drone):
+    arg = "paper"
+    if which == "ring":
+        arg = str(tmp_path / "ring.toml")
+        Path(arg).write_text(RING)
+    assert "0 values outside the derived tolerance" in _cli_check(tmp_path, capsys, arg, drone)

@@ -36,13 +36,13 @@ import numpy as np
 
 from .. import __version__
 from ..errors import ParameterError, SymformError
-from . import templates
+from . import errorbound, templates
 from .discrete import (FAULTS, MESSAGE, ControllerInput, ControllerSpec, ControllerState, DiscreteController,
                        Message, Slot, StepOutput)
 
 __all__ = ["STRICT_FLAGS", "OPT_FLAGS", "FLOAT_FLAGS", "FILES", "GeneratedFolder", "CodegenError",
            "generate", "compiler", "compile_flags", "compile_library", "CController", "write_recording",
-           "read_outputs", "struct_sizes", "memory_report", "MemoryReport"]
+           "read_outputs", "struct_sizes", "TOLERANCE_NOTE", "memory_report", "MemoryReport"]
 
 #: The strict warning set every generated file must pass (tests compile with it).
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
@@ -51,14 +51,19 @@ OPT_FLAGS = ("-O2", "-ffp-contract=off")
 #: Added in single precision: any implicit double left in the code is an error.
 FLOAT_FLAGS = ("-Wdouble-promotion", "-Wfloat-conversion")
 
-#: Tolerances of ``make check`` (replay of the recorded inputs against the Python reference).
-#: Double: the same operations in the same order (no contraction) -- round-off of a few ulps
-#: of the largest intermediate (|K E| terms up to ~1e2 against torques of ~1e-2 N m).
-#: Float: the state is integrated in binary32 along the replay; see tests/test_codegen.py.
-CHECK_TOL = {"double": (1e-9, 1e-12), "float": (2e-3, 2e-6)}
+#: How the per-value tolerance of ``make check`` is derived (written into the README).
+TOLERANCE_NOTE = (
+    "`example_tolerance.txt` holds one tolerance per value of `example_output.txt`, derived by "
+    "symform from an error analysis of this build, not chosen: the replay is emulated "
+    "instruction by instruction in the build's precision (every input, constant and result "
+    "rounded to {fmt}, in the order of `{p}_kernel.c`, the state carried as `main.c` does) over "
+    "an ensemble of {ens} libm variants (each libm result moved by up to one ulp: a target's libm "
+    "need not be the host's); the tolerance is {kappa:g} x the largest deviation of the ensemble "
+    "from the double-precision reference, plus one rounding of the value (u = {u}). Tick and fault "
+    "bits are compared exactly. The emulation shares no code with the C under test.")
 
 FILES = ("{p}.h", "{p}.c", "{p}_kernel.h", "{p}_kernel.c", "main.c", "Makefile", "README.md",
-         "controller.json", "example_input.txt", "example_output.txt")
+         "controller.json", "example_input.txt", "example_output.txt", "example_tolerance.txt")
 
 _MATH = ("sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh", "asinh", "acosh",
          "atanh", "exp", "expm1", "log", "log10", "log1p", "sqrt", "cbrt", "pow", "fabs", "fmin", "fmax",
@@ -216,7 +221,8 @@ def _fmt_rows(rows) -> str:
 
 
 def write_recording(ctrl: DiscreteController, inputs: Sequence[ControllerInput], folder: Path) -> tuple[Path, Path]:
-    """Write ``example_input.txt`` and the Python reference's ``example_output.txt``.
+    """Write ``example_input.txt``, the Python reference's ``example_output.txt`` and the
+    derived per-value ``example_tolerance.txt`` (:func:`symform.codegen.errorbound.replay_tolerance`).
 
     The reference starts from :meth:`DiscreteController.initial_state` and carries its state
     along the rows, as ``main.c`` does.
@@ -236,9 +242,13 @@ def write_recording(ctrl: DiscreteController, inputs: Sequence[ControllerInput],
         rows_out.append(_output_row(out))
     from ..fileio import write_text
 
+    tol = errorbound.replay_tolerance(ctrl, inputs) if inputs else np.zeros((0, 17))
+    head_tol = ("# tolerance of each value of example_output.txt (same layout), derived by an error "
+                f"analysis of the {ctrl.spec.precision} build: see README.md\n")
     pin, pout = folder / "example_input.txt", folder / "example_output.txt"
     write_text(pin, head_in + _fmt_rows(rows_in))         # atomic: never a half-written recording
     write_text(pout, head_out + _fmt_rows(rows_out))
+    write_text(folder / "example_tolerance.txt", head_tol + _fmt_rows(tol))
     return pin, pout
 
 
@@ -246,22 +256,6 @@ def read_outputs(text: str) -> np.ndarray:
     """Rows of an output file (``example_output.txt`` or ``main.c``'s output), shape (steps, 17)."""
     rows = [[float(v) for v in line.split()] for line in text.splitlines() if line.strip() and not line.startswith("#")]
     return np.array(rows, dtype=float).reshape(len(rows), -1)
-
-
-def _default_recording(spec: ControllerSpec, steps: int = 100) -> list:
-    """Inputs of one drone of the paper formation under the spec's options (Python SIL)."""
-    from .. import scenario
-    from . import sil
-
-    sc = scenario.paper()
-    indeg = np.count_nonzero(sc.topology.adjacency > 0, axis=1)
-    fits = [i for i in range(sc.n) if indeg[i] <= spec.max_in_degree]
-    drone = max(fits, key=lambda i: (indeg[i], i)) + 1
-    protocol = spec.law.name if spec.law.name in {c.name for c in sc.protocols} else "SIDO"
-    run = sil.run(sc, protocol, horizon=steps * spec.period, backend="python", record=drone,
-                  spec_changes={"period": spec.period, "discretisation": spec.discretisation,
-                                "neighbour_delay": spec.neighbour_delay, "dt_max": spec.dt_max})
-    return list(run.recording)
 
 
 # ---------------------------------------------------------------------- the folder
@@ -274,10 +268,9 @@ def generate(spec: ControllerSpec, out: str | Path, *, recording: Sequence[Contr
     spec : ControllerSpec
     out : path
         Folder to write (created; existing files of the same names are replaced).
-    recording : sequence of ControllerInput, optional
-        Inputs for ``example_input.txt``; default: 100 steps of one drone of the paper
-        formation in a Python software-in-the-loop run (the drone with the most in-neighbours
-        that fit the slots).
+    recording : sequence of ControllerInput
+        Inputs for ``example_input.txt`` (e.g. :func:`symform.codegen.sil.default_recording`:
+        100 steps of one drone of the paper formation in a Python software-in-the-loop run).
     controller : DiscreteController, optional
         The already built controller of ``spec`` (saves rebuilding it).
 
@@ -287,6 +280,9 @@ def generate(spec: ControllerSpec, out: str | Path, *, recording: Sequence[Contr
     """
     if not isinstance(spec, ControllerSpec):
         raise ParameterError(f"spec: expected a ControllerSpec, received {type(spec).__name__}")
+    if recording is None or isinstance(recording, (str, bytes)):
+        raise ParameterError("recording: expected a sequence of ControllerInput (e.g. "
+                             f"symform.codegen.sil.default_recording(spec)), received {recording!r}")
     ctrl = controller if controller is not None else DiscreteController(spec)
     if ctrl.spec != spec:
         raise ParameterError("controller: expected the DiscreteController of this spec, received one of another spec")
@@ -311,8 +307,7 @@ def generate(spec: ControllerSpec, out: str | Path, *, recording: Sequence[Contr
 
     for name, text in files.items():
         write_text(folder / name, text)                   # atomic: never a half-written source file
-    inputs = list(recording) if recording is not None else _default_recording(spec)
-    write_recording(ctrl, inputs, folder)
+    write_recording(ctrl, list(recording), folder)
     paths = tuple(folder / f.format(p=p) for f in FILES)
     return GeneratedFolder(folder, spec, paths, work)
 
@@ -330,7 +325,6 @@ def _values(ctrl: DiscreteController, work: dict) -> dict:
     faults = [f"#define {up}_FAULT_{k} {v}u   /* {doc} */" for k, (v, doc) in FAULTS.items()]
     cfg = spec.law
     fmt3 = lambda v: ", ".join(f"{x:g}" for x in v)  # noqa: E731
-    rtol, atol = CHECK_TOL[prec]
     flags = " ".join(STRICT_FLAGS + OPT_FLAGS + (FLOAT_FLAGS if single else ()))
     sizes = struct_sizes(ctrl)
     table = "| bit | name | meaning |\n|---|---|---|\n" + "\n".join(
@@ -364,7 +358,10 @@ def _values(ctrl: DiscreteController, work: dict) -> dict:
         "ZERO": lit(0.0), "ONE": lit(1.0),
         "SYMFORM_VERSION": __version__, "CASADI_VERSION": ca.__version__,
         "PROTOCOL": cfg.name, "LAW": cfg.describe(), "PRECISION": prec,
-        "CFLAGS": flags, "CHECK_RTOL": f"{rtol:g}", "CHECK_ATOL": f"{atol:g}",
+        "CFLAGS": flags,
+        "TOLERANCE_NOTE": TOLERANCE_NOTE.format(p=p, fmt="binary32" if single else "binary64",
+                                                ens=errorbound.ENSEMBLE, kappa=errorbound.KAPPA,
+                                                u="2^-24" if single else "2^-53"),
         "DISCRETISATION": f"auxiliary system {disc.aux}, differentiator {disc.differentiator}"
                           + (f" ({disc.newton_iterations} Newton iterations)" if disc.differentiator == "implicit" else "")
                           + "; Z_Omega, D^, eta forward Euler",

@@ -44,9 +44,10 @@ from .. import __version__, metrics as metrics_mod, model
 from ..closedloop import _edge_consistency
 from ..errors import ParameterError
 from ..simulate import SimulationResult
+from . import cgen
 from .discrete import ControllerInput, DiscreteController, Slot, spec_from_scenario
 
-__all__ = ["SILRun", "run", "BACKENDS", "ISOLATED"]
+__all__ = ["SILRun", "run", "default_recording", "BACKENDS", "ISOLATED"]
 
 BACKENDS = {"python": "the CasADi reference step (DiscreteController)",
             "c": "the generated C, compiled and loaded through ctypes (CController)"}
@@ -181,8 +182,6 @@ def _controllers(specs, backend: str, build_dir):
             refs[s] = DiscreteController(s)
     if backend == "python":
         return [refs[s] for s in specs], [refs[s] for s in specs]
-    from . import cgen
-
     built = {}
     for k, s in enumerate(specs):
         if s not in built:
@@ -191,6 +190,26 @@ def _controllers(specs, backend: str, build_dir):
             built[s] = cgen.CController(lib, s, refs[s].nx)
         ctrls.append(built[s])
     return ctrls, [refs[s] for s in specs]
+
+
+def default_recording(spec, steps: int = 100) -> list:
+    """Inputs of one drone of the paper formation under ``spec``'s options (Python SIL).
+
+    The drone is the one with the most in-neighbours that fit ``spec.max_in_degree``; the
+    protocol is ``spec``'s if the paper scenario has it, else SIDO. Returns ``steps``
+    :class:`~symform.codegen.discrete.ControllerInput`.
+    """
+    from .. import scenario
+
+    sc = scenario.paper()
+    indeg = np.count_nonzero(sc.topology.adjacency > 0, axis=1)
+    fits = [i for i in range(sc.n) if indeg[i] <= spec.max_in_degree]
+    drone = max(fits, key=lambda i: (indeg[i], i)) + 1
+    protocol = spec.law.name if spec.law.name in {c.name for c in sc.protocols} else "SIDO"
+    r = run(sc, protocol, horizon=steps * spec.period, backend="python", record=drone,
+            spec_changes={"period": spec.period, "discretisation": spec.discretisation,
+                          "neighbour_delay": spec.neighbour_delay, "dt_max": spec.dt_max})
+    return list(r.recording)
 
 
 def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backend: str = "python",
@@ -226,6 +245,23 @@ def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backe
         What the application does for a drone that receives from nobody (a fault schedule's
         isolated drones): one of :data:`ISOLATED`.
     """
+    _check_options(scenario.n, isolated, backend, substeps, sample_every, record)
+    loop = _SampledLoop(scenario, protocol, horizon, substeps, sample_every, spec_changes, isolated)
+    tmp = None
+    if backend == "c" and build_dir is None:
+        tmp = tempfile.TemporaryDirectory(prefix="symform_sil_")
+        build_dir = tmp.name
+    wall = _time.perf_counter()
+    try:
+        ctrls, refs = _controllers(loop.specs, backend, build_dir)
+        raw = loop.simulate(ctrls, refs, record)
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    return loop.result(raw, backend, _time.perf_counter() - wall, window_start)
+
+
+def _check_options(n, isolated, backend, substeps, sample_every, record) -> None:
     if isolated not in ISOLATED:
         raise ParameterError(f"isolated: expected one of {', '.join(map(repr, ISOLATED))}, received {isolated!r}")
     if backend not in BACKENDS:
@@ -233,50 +269,57 @@ def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backe
     for name, v in (("substeps", substeps), ("sample_every", sample_every)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             raise ParameterError(f"{name}: expected a positive integer, received {v!r}")
-    n = scenario.n
     if record is not None and (isinstance(record, bool) or not isinstance(record, (int, np.integer))
                                or not 1 <= record <= n):
         raise ParameterError(f"record: expected a drone number between 1 and {n}, received {record!r}")
-    changes = dict(spec_changes or {})
-    specs = tuple(spec_from_scenario(scenario, protocol, i + 1, **changes) for i in range(n))
-    period = specs[0].period
-    if any(s.period != period for s in specs):  # pragma: no cover - spec_changes apply to all
-        raise ParameterError("every drone must have the same period")
-    horizon = float(scenario.sim.horizon if horizon is None else horizon)
-    periods = int(round(horizon / period))
-    if periods < 1 or abs(periods * period - horizon) > 1e-9 * max(1.0, horizon):
-        raise ParameterError(f"horizon: expected a whole number of periods of {period:g} s, received {horizon!r}")
-    if periods % sample_every:
-        raise ParameterError(f"sample_every: expected a divisor of the number of periods ({periods}), "
-                             f"received {sample_every}")
-    sched = _FaultsAtSamples(scenario, period, periods, substeps)
-    nbrs = [tuple(int(j) for j in np.nonzero(sched.union[i])[0]) for i in range(n)]
-    for i in range(n):
-        if len(nbrs[i]) > specs[i].max_in_degree:
-            where = " (over every graph its faults put in force)" if sched.schedule is not None else ""
-            raise ParameterError(f"max_in_degree: drone {i + 1} has {len(nbrs[i])} in-neighbours{where}, expected "
-                                 f"at most {specs[i].max_in_degree} slots")
 
-    formation = scenario.formation(protocol, with_faults=False, omega_dot=specs[0].law.omega_dot)
-    plant = _plant_period(formation, scenario, substeps, period, sched.edges)
-    leader = scenario.leader.function()
-    lay, slay = formation.layout, formation.signal_layout
-    if sched.schedule is not None:
-        sched.schedule.warn_unreachable(horizon, isolated="attitude hold" if isolated == "hold"
-                                        else "FAULT_NO_REFERENCE, safe torque")
-    hold = {}                                   # drone -> attitude held since its isolation began
 
-    def inputs_at(k, t, X, msgs):
+class _SampledLoop:
+    """The formation, its plant over one period, the schedule and the application's rules."""
+
+    def __init__(self, scenario, protocol, horizon, substeps, sample_every, spec_changes, isolated):
+        n = self.n = scenario.n
+        self.scenario, self.protocol, self.isolated_rule = scenario, protocol, isolated
+        self.substeps, self.sample_every = substeps, sample_every
+        changes = dict(spec_changes or {})
+        specs = self.specs = tuple(spec_from_scenario(scenario, protocol, i + 1, **changes) for i in range(n))
+        period = self.period = specs[0].period
+        if any(s.period != period for s in specs):  # pragma: no cover - spec_changes apply to all
+            raise ParameterError("every drone must have the same period")
+        horizon = float(scenario.sim.horizon if horizon is None else horizon)
+        periods = self.periods = int(round(horizon / period))
+        if periods < 1 or abs(periods * period - horizon) > 1e-9 * max(1.0, horizon):
+            raise ParameterError(f"horizon: expected a whole number of periods of {period:g} s, received {horizon!r}")
+        if periods % sample_every:
+            raise ParameterError(f"sample_every: expected a divisor of the number of periods ({periods}), "
+                                 f"received {sample_every}")
+        sched = self.sched = _FaultsAtSamples(scenario, period, periods, substeps)
+        self.nbrs = [tuple(int(j) for j in np.nonzero(sched.union[i])[0]) for i in range(n)]
+        for i in range(n):
+            if len(self.nbrs[i]) > specs[i].max_in_degree:
+                where = " (over every graph its faults put in force)" if sched.schedule is not None else ""
+                raise ParameterError(f"max_in_degree: drone {i + 1} has {len(self.nbrs[i])} in-neighbours{where}, "
+                                     f"expected at most {specs[i].max_in_degree} slots")
+        self.formation = scenario.formation(protocol, with_faults=False, omega_dot=specs[0].law.omega_dot)
+        self.plant = _plant_period(self.formation, scenario, substeps, period, sched.edges)
+        self.leader = scenario.leader.function()
+        if sched.schedule is not None:
+            sched.schedule.warn_unreachable(horizon, isolated="attitude hold" if isolated == "hold"
+                                            else "FAULT_NO_REFERENCE, safe torque")
+        self.hold = {}                          # drone -> attitude held since its isolation began
+
+    def inputs_at(self, k, t, X, msgs):
         """Every drone's ControllerInput at sample k (the graph, noise and holds of that sample)."""
-        th0, dth0, ddth0 = (np.array(v).ravel() for v in leader(t))
+        n, sched, hold, period = self.n, self.sched, self.hold, self.period
+        th0, dth0, ddth0 = (np.array(v).ravel() for v in self.leader(t))
         theta, omega = sched.measured(k, X.reshape(n, 6)[:, :3], X.reshape(n, 6)[:, 3:])
         A_k, b_k = sched.graph(k)
-        iso = sched.isolated(k) if isolated == "hold" else ()
+        iso = sched.isolated(k) if self.isolated_rule == "hold" else ()
         for i in [i for i in hold if i not in iso]:
             del hold[i]
         out = []
         for i in range(n):
-            slots = tuple(Slot(msgs[j], float(A_k[i, j]), bool(A_k[i, j] > 0)) for j in nbrs[i])
+            slots = tuple(Slot(msgs[j], float(A_k[i, j]), bool(A_k[i, j] > 0)) for j in self.nbrs[i])
             if i in iso:
                 h = hold.setdefault(i, theta[i].copy())
                 out.append(ControllerInput(theta[i], omega[i], period, slots, h, np.zeros(3), np.zeros(3), 1.0))
@@ -284,15 +327,18 @@ def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backe
                 out.append(ControllerInput(theta[i], omega[i], period, slots, th0, dth0, ddth0, float(b_k[i])))
         return out, th0, dth0
 
-    tmp = None
-    if backend == "c" and build_dir is None:
-        tmp = tempfile.TemporaryDirectory(prefix="symform_sil_")
-        build_dir = tmp.name
-    wall = _time.perf_counter()
-    try:
-        ctrls, refs = _controllers(specs, backend, build_dir)
-        theta = np.array(scenario.theta0, dtype=float)
-        omega = np.array(scenario.omega0, dtype=float)
+    def _sample(self, refs, states, inputs, outs, X, k, t, th0, dth0):
+        """The stored state and signals at sample k."""
+        d_hat = _d_hat(refs, states)
+        return (_pack_state(self.formation.layout, X, states, refs),
+                _pack_signals(self.formation.signal_layout, self.formation, refs, states, inputs, outs, d_hat,
+                              X, t, th0, dth0, self.sched.consistency(k, X)))
+
+    def simulate(self, ctrls, refs, record) -> dict:
+        """Run every period; returns the raw arrays of the run."""
+        n, sc, sched, period, every = self.n, self.scenario, self.sched, self.period, self.sample_every
+        theta = np.array(sc.theta0, dtype=float)
+        omega = np.array(sc.omega0, dtype=float)
         X = np.concatenate([np.concatenate([theta[i], omega[i]]) for i in range(n)])
         states = [c.initial_state() for c in ctrls]
         # messages in flight: history[0] is what the receivers use at this sample (produced
@@ -300,78 +346,81 @@ def run(scenario, protocol: str = "SIDO", *, horizon: float | None = None, backe
         history = deque([[ctrls[i].idle_message(theta[i], omega[i], 0) for i in range(n)]],
                         maxlen=1 + sched.delay_periods)
         A = metrics_mod.initial_aggregate(n)
-        torque = np.zeros((periods, n, 3))
-        torque_cmd = np.zeros((periods, n, 3))
-        faults = np.zeros((periods, n), dtype=np.int64)
-        holding = np.zeros((periods, n), dtype=bool)
-        xs, sigs, aggs = [], [], []
-        recording = []
-        dh_slice = [refs[i].state.slice("d_hat") if "d_hat" in refs[i].state else None for i in range(n)]
-        for k in range(periods):
+        P = self.periods
+        raw = {"torque": np.zeros((P, n, 3)), "torque_cmd": np.zeros((P, n, 3)),
+               "faults": np.zeros((P, n), dtype=np.int64), "holding": np.zeros((P, n), dtype=bool),
+               "xs": [], "sigs": [], "aggs": [], "recording": []}
+        for k in range(P):
             t = k * period
-            inputs, th0, dth0 = inputs_at(k, t, X, history[0])
+            inputs, th0, dth0 = self.inputs_at(k, t, X, history[0])
             if record is not None:
-                recording.append(inputs[record - 1])
+                raw["recording"].append(inputs[record - 1])
             outs = [ctrls[i].step(states[i], inputs[i]) for i in range(n)]
-            d_hat = np.array([states[i].x[dh_slice[i]] if dh_slice[i] is not None else np.zeros(3)
-                              for i in range(n)])
-            if k % sample_every == 0:
-                xs.append(_pack_state(lay, X, states, refs))
-                sigs.append(_pack_signals(slay, formation, refs, states, inputs, outs, d_hat, X, t, th0, dth0,
-                                          sched.consistency(k, X)))
+            d_hat = _d_hat(refs, states)
+            if k % every == 0:
+                x_k, s_k = self._sample(refs, states, inputs, outs, X, k, t, th0, dth0)
+                raw["xs"].append(x_k)
+                raw["sigs"].append(s_k)
                 A = metrics_mod.initial_aggregate(n)
-            holding[k, list(hold)] = True
+            raw["holding"][k, list(self.hold)] = True
             for i in range(n):
-                torque[k, i] = outs[i].torque
-                torque_cmd[k, i] = outs[i].torque_cmd
-                faults[k, i] = outs[i].fault
+                raw["torque"][k, i] = outs[i].torque
+                raw["torque_cmd"][k, i] = outs[i].torque_cmd
+                raw["faults"][k, i] = outs[i].fault
             states = [o.state for o in outs]
             history.append([o.message for o in outs])
-            Xn, A = plant(X, (torque[k] * sched.effectiveness(k)).ravel(), torque_cmd[k].ravel(), d_hat.ravel(),
-                          A, t, *sched.plant_weights(k))
+            Xn, A = self.plant(X, (raw["torque"][k] * sched.effectiveness(k)).ravel(), raw["torque_cmd"][k].ravel(),
+                               d_hat.ravel(), A, t, *sched.plant_weights(k))
             X = np.array(Xn).ravel()
             A = np.array(A).ravel()
-            if (k + 1) % sample_every == 0:
-                aggs.append(A.copy())
+            if (k + 1) % every == 0:
+                raw["aggs"].append(A.copy())
             if not np.all(np.isfinite(X)):
                 break
-        k_end = len(aggs) * sample_every
-        t_end = k_end * period
         # the final sample: state and signals at t_end (controller outputs of that sample)
-        inputs, th0, dth0 = inputs_at(k_end, t_end, X, history[0])
+        k_end = len(raw["aggs"]) * every
+        inputs, th0, dth0 = self.inputs_at(k_end, k_end * period, X, history[0])
         outs = [ctrls[i].step(states[i], inputs[i]) for i in range(n)]
-        d_hat = np.array([states[i].x[dh_slice[i]] if dh_slice[i] is not None else np.zeros(3) for i in range(n)])
-        xs = xs[:len(aggs)] + [_pack_state(lay, X, states, refs)]
-        sigs = sigs[:len(aggs)] + [_pack_signals(slay, formation, refs, states, inputs, outs, d_hat, X, t_end,
-                                                 th0, dth0, sched.consistency(k_end, X))]
-    finally:
-        if tmp is not None:
-            tmp.cleanup()
-    wall = _time.perf_counter() - wall
-    m_chunks = len(aggs)
-    meta = {"scenario": scenario.name, "protocol": protocol, "method": f"sil-{backend}",
-            "dt": period / substeps, "horizon": t_end, "sample_every": sample_every * substeps,
-            "steps": m_chunks * sample_every * substeps, "controller_period": period, "substeps": substeps,
-            "backend": backend, "precision": specs[0].precision, "spec": specs[0].to_dict(),
-            "wall_time_s": wall, "symform_version": __version__, "casadi_version": ca.__version__,
-            "signals_not_from_backend": "e_theta, e_omega, omega_id, omega_id_dot, mu0, lambda0 are the "
-                                        "Python reference's at the sample, from the backend's state",
-            "u_lower": formation.bounds()[0].tolist(), "u_upper": formation.bounds()[1].tolist()}
-    if sched.schedule is not None:
-        from ..faults import schedule_summary
+        x_k, s_k = self._sample(refs, states, inputs, outs, X, k_end, k_end * period, th0, dth0)
+        raw["xs"] = raw["xs"][:len(raw["aggs"])] + [x_k]
+        raw["sigs"] = raw["sigs"][:len(raw["aggs"])] + [s_k]
+        return raw
 
-        meta["faults"] = schedule_summary(sched.schedule, t_end)
-    result = SimulationResult(time=np.arange(m_chunks + 1) * sample_every * period, x=np.array(xs),
-                              signals=np.array(sigs), aggregates=np.array(aggs).reshape(m_chunks, -1),
-                              steps_per_chunk=np.full(m_chunks, sample_every * substeps),
-                              layout=lay, signal_layout=slay, meta=meta)
-    ws = window_start if window_start is not None else scenario.sim.window_start
-    if ws is not None and not ws < t_end:
-        ws = None
-    m = metrics_mod.compute(result, ws, scenario.sim.dtilde_threshold)
-    k_run = m_chunks * sample_every
-    return SILRun(result, m, torque[:k_run], torque_cmd[:k_run], faults[:k_run], holding[:k_run],
-                  tuple(recording), specs, backend)
+    def result(self, raw, backend, wall, window_start) -> SILRun:
+        """The :class:`SILRun` of the raw arrays of :meth:`simulate`."""
+        sc, specs, formation, period, every = self.scenario, self.specs, self.formation, self.period, self.sample_every
+        m_chunks = len(raw["aggs"])
+        t_end = m_chunks * every * period
+        meta = {"scenario": sc.name, "protocol": self.protocol, "method": f"sil-{backend}",
+                "dt": period / self.substeps, "horizon": t_end, "sample_every": every * self.substeps,
+                "steps": m_chunks * every * self.substeps, "controller_period": period, "substeps": self.substeps,
+                "backend": backend, "precision": specs[0].precision, "spec": specs[0].to_dict(),
+                "wall_time_s": wall, "symform_version": __version__, "casadi_version": ca.__version__,
+                "signals_not_from_backend": "e_theta, e_omega, omega_id, omega_id_dot, mu0, lambda0 are the "
+                                            "Python reference's at the sample, from the backend's state",
+                "u_lower": formation.bounds()[0].tolist(), "u_upper": formation.bounds()[1].tolist()}
+        if self.sched.schedule is not None:
+            from ..faults import schedule_summary
+
+            meta["faults"] = schedule_summary(self.sched.schedule, t_end)
+        result = SimulationResult(time=np.arange(m_chunks + 1) * every * period, x=np.array(raw["xs"]),
+                                  signals=np.array(raw["sigs"]),
+                                  aggregates=np.array(raw["aggs"]).reshape(m_chunks, -1),
+                                  steps_per_chunk=np.full(m_chunks, every * self.substeps),
+                                  layout=formation.layout, signal_layout=formation.signal_layout, meta=meta)
+        ws = window_start if window_start is not None else sc.sim.window_start
+        if ws is not None and not ws < t_end:
+            ws = None
+        m = metrics_mod.compute(result, ws, sc.sim.dtilde_threshold)
+        k_run = m_chunks * every
+        return SILRun(result, m, raw["torque"][:k_run], raw["torque_cmd"][:k_run], raw["faults"][:k_run],
+                      raw["holding"][:k_run], tuple(raw["recording"]), specs, backend)
+
+
+def _d_hat(refs, states) -> np.ndarray:
+    """Every drone's disturbance estimate D^ from its controller state (0 without an observer)."""
+    return np.array([s.x[r.state.slice("d_hat")] if "d_hat" in r.state else np.zeros(3)
+                     for r, s in zip(refs, states)])
 
 
 def _pack_state(lay, X, states, refs) -> np.ndarray:

@@ -382,8 +382,8 @@ size_t @P@_sizeof(int which)
 MAIN = r"""/* main.c -- run the controller against a recorded input file (see README.md).
  *
  *   ./example INPUT.txt                       print one output line per input line
- *   ./example INPUT.txt EXPECTED.txt RTOL ATOL  also compare with EXPECTED; exit 1 above
- *                                               |got - want| <= RTOL |want| + ATOL
+ *   ./example INPUT.txt EXPECTED.txt TOL.txt  also compare with EXPECTED; exit 1 where
+ *                                             |got - want| > tol (TOL.txt: one tolerance per value)
  * Input line (whitespace separated; '#' starts a comment line):
  *   theta[3] omega[3] theta0[3] dtheta0[3] ddtheta0[3] leader_weight dt
  *   then per slot: valid weight msg.fault msg.tick msg.theta[3] msg.omega[3] msg.accel[3]
@@ -420,18 +420,18 @@ static int read_numbers(FILE *f, double *v, int n, char *buf, int size)
 int main(int argc, char **argv)
 {
     enum { NIN = 17 + 13 * @UP@_MAX_IN_DEGREE, LINE = 40 * (17 + 13 * @UP@_MAX_IN_DEGREE) + 64 };
-    static double v[NIN], want[NOUT];
+    static double v[NIN], want[NOUT], tol[NOUT];
     static char buf[LINE];
     @P@_state state;
     @P@_input in;
     @P@_output out;
-    FILE *fin, *fexp = 0;
-    double rtol = 0.0, atol = 0.0, worst = 0.0;
+    FILE *fin, *fexp = 0, *ftol = 0;
+    double worst = 0.0, worst_ratio = 0.0;
     long line = 0, bad = 0;
     int i, k, r;
 
-    if (argc != 2 && argc != 5) {
-        fprintf(stderr, "usage: %s INPUT.txt [EXPECTED.txt RTOL ATOL]\n", argv[0]);
+    if (argc != 2 && argc != 4) {
+        fprintf(stderr, "usage: %s INPUT.txt [EXPECTED.txt TOLERANCE.txt]\n", argv[0]);
         return 2;
     }
     fin = fopen(argv[1], "r");
@@ -439,15 +439,16 @@ int main(int argc, char **argv)
         fprintf(stderr, "cannot open %s\n", argv[1]);
         return 2;
     }
-    if (argc == 5) {
+    if (argc == 4) {
         fexp = fopen(argv[2], "r");
-        if (fexp == 0) {
-            fprintf(stderr, "cannot open %s\n", argv[2]);
+        ftol = fopen(argv[3], "r");
+        if (fexp == 0 || ftol == 0) {
+            fprintf(stderr, "cannot open %s or %s\n", argv[2], argv[3]);
             fclose(fin);
+            if (fexp != 0) fclose(fexp);
+            if (ftol != 0) fclose(ftol);
             return 2;
         }
-        rtol = atof(argv[3]);
-        atol = atof(argv[4]);
     }
     @P@_init(&state);
     while ((r = read_numbers(fin, v, NIN, buf, LINE)) == 1) {
@@ -489,15 +490,15 @@ int main(int argc, char **argv)
             printf("\n");
             continue;
         }
-        if (read_numbers(fexp, want, NOUT, buf, LINE) != 1) {
-            fprintf(stderr, "%s: fewer lines than %s\n", argv[2], argv[1]);
+        if (read_numbers(fexp, want, NOUT, buf, LINE) != 1 || read_numbers(ftol, tol, NOUT, buf, LINE) != 1) {
+            fprintf(stderr, "%s or %s: fewer lines than %s\n", argv[2], argv[3], argv[1]);
             return 1;
         }
         for (i = 0; i < NOUT; ++i) {
             double err = fabs(got[i] - want[i]);
-            double lim = rtol * fabs(want[i]) + atol;
             if (err > worst) worst = err;
-            if (!(err <= lim)) ++bad;
+            if (err > 0.0 && !(err <= tol[i])) ++bad;
+            else if (err > 0.0 && err / tol[i] > worst_ratio) worst_ratio = err / tol[i];
         }
     }
     fclose(fin);
@@ -507,8 +508,10 @@ int main(int argc, char **argv)
     }
     if (fexp != 0) {
         fclose(fexp);
-        printf("%ld steps, %ld values outside |got - want| <= %g |want| + %g, largest |got - want| = %.3g\n",
-               line, bad, rtol, atol, worst);
+        fclose(ftol);
+        printf("%ld steps, %ld values outside the derived tolerance (example_tolerance.txt), "
+               "largest |got - want| = %.3g, largest |got - want| / tolerance = %.3g\n",
+               line, bad, worst, worst_ratio);
         return bad ? 1 : 0;
     }
     return 0;
@@ -543,7 +546,7 @@ main.o: main.c @P@.h
 
 # replay the recorded inputs and compare with the Python reference outputs
 check: example
-	./example example_input.txt example_output.txt @CHECK_RTOL@ @CHECK_ATOL@
+	./example example_input.txt example_output.txt example_tolerance.txt
 
 # stack frame of every function (gcc's -fstack-usage) and code/data sizes, for this toolchain
 stack:
@@ -580,9 +583,13 @@ expressions the Python simulator and verification use. Do not edit; regenerate w
 * `@P@_kernel.c`, `@P@_kernel.h` — CasADi-generated arithmetic of one step (work-array sizes
   `@P@_kernel_SZ_*` in the header);
 * `main.c` — runs the controller on `example_input.txt` (recorded inputs of one drone of the
-  paper formation) and compares with `example_output.txt` (the Python reference);
-* `Makefile` — `make` builds `example` and `lib@P@.a`; `make check` replays and compares
-  (tolerance @CHECK_RTOL@ relative + @CHECK_ATOL@ absolute).
+  paper formation) and compares with `example_output.txt` (the Python reference, double)
+  within `example_tolerance.txt` (one tolerance per value, derived below);
+* `Makefile` — `make` builds `example` and `lib@P@.a`; `make check` replays and compares.
+
+### The tolerance of `make check`
+
+@TOLERANCE_NOTE@
 
 ## API
 
