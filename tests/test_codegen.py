@@ -28,7 +28,7 @@ import pytest
 from codegen_support import (EPS32, build, needs_cc, needs_make, needs_valgrind, outputs_vector, random_case,
                              recording, running_error_bound)
 from symform import model, scenario
-from symform.codegen import cgen, discrete as D
+from symform.codegen import cgen, discrete as D, emit
 from symform.codegen.discrete import (FAULTS, ControllerInput, ControllerSpec, ControllerState, Discretisation,
                                       Message, Slot)
 from symform.errors import ParameterError, SymformError
@@ -62,7 +62,8 @@ def error_bounds(ctrl, cases) -> np.ndarray:
     args = [np.column_stack([np.atleast_1d(np.asarray(c[k], float)).ravel() for c in cols])
             for k in range(len(cols[0]))]
     prec = ctrl.spec.precision
-    _, errs = running_error_bound(ctrl.kernel, args, UNIT[prec], prec == "float")
+    prog = emit.rewrite(emit.program(ctrl.kernel), prec)      # the instruction list the C executes
+    _, errs = running_error_bound(prog, args, UNIT[prec], prec == "float")
     x_next, u_sat, u_cmd, msg = errs
     bound = KAPPA * np.vstack([u_sat, u_cmd, msg, x_next]).T
     # NaN: 0 x inf where a rounded operand meets an infinite derivative (|e|^(1/2) at e = 0):
@@ -159,7 +160,7 @@ def test_symbols_prefixed_libm_only_no_allocation(built):
     defined = [s for o in objs for s in _nm(o, "--defined-only", "-g")]
     assert defined and all(s.startswith(p + "_") for s in defined), defined
     undefined = {s for o in objs for s in _nm(o, "-u")} - set(defined)
-    libm = {"sin", "cos", "tan", "exp", "log", "pow", "sqrt", "fabs", "fmin", "fmax", "atan2", "asin", "acos"}
+    libm = {"sin", "cos", "tan", "exp", "log", "pow", "sqrt", "fabs", "fmin", "fmax", "atan2", "asin", "acos", "cbrt"}
     allowed = {f + "f" for f in libm} if built.spec.precision == "float" else libm
     assert undefined <= allowed, undefined - allowed
     assert not undefined & {"malloc", "calloc", "realloc", "free"}
@@ -183,26 +184,20 @@ def test_memory_static_stack_no_recursion(built, tmp_path):
     p = built.spec.prefix
     assert rep.data == 0 and rep.bss == 0
     assert 0 < rep.stack[f"{p}_step"] < 4096
-    assert set(rep.external) <= {"fmax", "fmin", "pow", "sqrt", "fmaxf", "fminf", "powf", "sqrtf", "fabs", "fabsf"}
+    assert set(rep.external) <= {"pow", "sqrt", "cbrtf", "sqrtf", "fabs", "fabsf"}
 
 
 @needs_cc
 def test_work_arrays_sized_from_the_generated_header(built):
-    """The header's *_SZ_* macros equal what the compiled kernel reports, and the wrapper
-    sizes its arrays from those macros (CasADi's Python-side sz_w() differs: TRAPS.md)."""
-    import ctypes
-
-    lib = ctypes.CDLL(str(built.lib))
+    """The header's *_SZ_* macros are what the emitted kernels take (arg/res pointers; the work
+    entries are locals, so no iw/w arrays), and the wrapper sizes its arrays from those macros,
+    never from CasADi's Python-side sz_w() (TRAPS.md)."""
+    header = built.folder.file("{p}_kernel.h").read_text()
     for fn, sizes in built.folder.work.items():
-        if not isinstance(sizes, dict) or "sz_arg" not in sizes:
-            continue
-        work = getattr(lib, f"{fn}_work")
-        vals = [ctypes.c_int() for _ in range(4)]
-        work.argtypes = [ctypes.POINTER(ctypes.c_int)] * 4
-        assert work(*[ctypes.byref(v) for v in vals]) == 0
-        assert [v.value for v in vals] == [sizes[k] for k in ("sz_arg", "sz_res", "sz_iw", "sz_w")]
+        for key in ("sz_arg", "sz_res", "sz_iw", "sz_w"):
+            assert f"#define {fn}_{key.upper()} {sizes[key]}" in header
     kernel = built.folder.work[f"{built.spec.prefix}_kernel"]
-    assert kernel["python_sz_w"] != kernel["sz_w"]      # the trap is real here
+    assert kernel["sz_arg"] == 8 and kernel["sz_res"] == 4 and kernel["python_sz_w"] > 0
     src = built.folder.file("{p}.c").read_text()
     assert f"{built.spec.prefix}_kernel_SZ_W" in src and "sz_w()" not in src
 

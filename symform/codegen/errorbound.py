@@ -34,6 +34,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from . import emit
+
 __all__ = ["UNIT", "KAPPA", "ENSEMBLE", "running_error_bound", "replay_tolerance"]
 
 #: Unit roundoff of each precision.
@@ -103,6 +105,9 @@ def _unary(op, a, ea, u):
     if op in (ca.OP_SIN, ca.OP_COS):
         v = np.sin(a) if op == ca.OP_SIN else np.cos(a)
         return v, ea + 2 * u * np.abs(v)
+    if op == emit.OP_CBRT:
+        v = np.cbrt(a)
+        return v, np.fmin(np.where(ea == 0, 0.0, ea / (3 * v * v)), np.cbrt(ea)) + 2 * u * np.abs(v)
     if op == ca.OP_EXP:
         v = np.exp(a)
         return v, np.abs(v) * ea + 2 * u * np.abs(v)
@@ -112,15 +117,15 @@ def _unary(op, a, ea, u):
     raise NotImplementedError(f"running_error_bound: CasADi operation {op} is not handled")
 
 
-def running_error_bound(fn: ca.Function, args: list, unit: float, inputs_rounded: bool,
+def running_error_bound(fn, args: list, unit: float, inputs_rounded: bool,
                         input_errors: list | None = None):
     """First-order forward error bound of evaluating the SX function ``fn`` with unit roundoff
     ``unit``, instruction by instruction in CasADi's order (module docstring).
 
     Parameters
     ----------
-    fn : casadi.Function
-        An SX function (its instruction list is read).
+    fn : casadi.Function or Program
+        An SX function, or its (rewritten) instruction list (:class:`symform.codegen.emit.Program`).
     args : list of array
         One array per input, shape (input size, samples) or (input size,).
     unit : float
@@ -135,44 +140,47 @@ def running_error_bound(fn: ca.Function, args: list, unit: float, inputs_rounded
     -------
     (values, bounds) : lists per output of arrays (output size, samples)
     """
+    prog = fn if isinstance(fn, emit.Program) else emit.program(fn)
     S = np.asarray(args[0]).shape[-1] if np.ndim(args[0]) == 2 else 1
-    ins = [np.asarray(a, float).reshape(fn.size1_in(i) * fn.size2_in(i), S) for i, a in enumerate(args)]
+    ins = [np.asarray(a, float).reshape(prog.in_sizes[i], S) for i, a in enumerate(args)]
     errs_in = [np.zeros_like(a) for a in ins] if input_errors is None else \
         [np.asarray(e, float).reshape(a.shape) for e, a in zip(input_errors, ins)]
-    V = np.zeros((fn.sz_w(), S))
-    E = np.zeros((fn.sz_w(), S))
-    outs_v = [np.zeros((fn.nnz_out(i), S)) for i in range(fn.n_out())]
-    outs_e = [np.zeros((fn.nnz_out(i), S)) for i in range(fn.n_out())]
+    V = np.zeros((prog.n_work, S))
+    E = np.zeros((prog.n_work, S))
+    outs_v = [np.zeros((n, S)) for n in prog.out_sizes]
+    outs_e = [np.zeros((n, S)) for n in prog.out_sizes]
     u = unit
     r_in = u if inputs_rounded else 0.0
     with np.errstate(all="ignore"):
-        for k in range(fn.n_instructions()):
-            op = fn.instruction_id(k)
-            i = fn.instruction_input(k)
-            o = fn.instruction_output(k)
+        for ins_k in prog.instructions:
+            op, i, o = ins_k.op, ins_k.ins, ins_k.out
             if op == ca.OP_INPUT:
                 v = ins[i[0]][i[1]]
                 V[o[0]], E[o[0]] = v, r_in * np.abs(v) + errs_in[i[0]][i[1]]
             elif op == ca.OP_OUTPUT:
                 outs_v[o[0]][o[1]], outs_e[o[0]][o[1]] = V[i[0]], E[i[0]]
             elif op == ca.OP_CONST:
-                c = fn.instruction_constant(k)
+                c = ins_k.const
                 V[o[0]], E[o[0]] = c, r_in * abs(c)
             else:
                 a, ea = V[i[0]], E[i[0]]
                 if op == ca.OP_SUB and i[0] == i[1]:       # a - a is exactly 0 in any precision
                     V[o[0]], E[o[0]] = 0.0 * a, 0.0 * ea
                     continue
-                r = _binary(op, a, ea, V[i[1]], E[i[1]], u) if len(i) > 1 else None
+                if len(i) > 1 and i[1] < 0:                # an inline constant (rewritten x / c)
+                    b, eb = np.full(S, ins_k.const), np.full(S, r_in * abs(ins_k.const))
+                elif len(i) > 1:
+                    b, eb = V[i[1]], E[i[1]]
+                r = _binary(op, a, ea, b, eb, u) if len(i) > 1 else None
                 V[o[0]], E[o[0]] = r if r is not None else _unary(op, a, ea, u)
     return outs_v, outs_e
 
 
-_LIBM = {ca.OP_POW, ca.OP_CONSTPOW, ca.OP_SIN, ca.OP_COS, ca.OP_EXP, ca.OP_LOG}   # sqrt is IEEE-exact
+_LIBM = {ca.OP_POW, ca.OP_CONSTPOW, ca.OP_SIN, ca.OP_COS, ca.OP_EXP, ca.OP_LOG, emit.OP_CBRT}   # sqrt: IEEE-exact
 
 
-def _evaluate(fn: ca.Function, args: list, dtype, libm_ulps: np.ndarray | None):
-    """Evaluate the SX function ``fn`` instruction by instruction in ``dtype`` arithmetic (every
+def _evaluate(prog, args: list, dtype, libm_ulps: np.ndarray | None):
+    """Evaluate the program ``prog`` (:class:`symform.codegen.emit.Program`) instruction by instruction in ``dtype`` arithmetic (every
     result rounded to ``dtype``, as C does with ``FLT_EVAL_METHOD == 0``), over columns.
 
     ``libm_ulps`` (one integer per column, or None) moves every libm result by that many ulps
@@ -180,23 +188,21 @@ def _evaluate(fn: ca.Function, args: list, dtype, libm_ulps: np.ndarray | None):
     """
     S = np.asarray(args[0]).shape[-1]
     ins = [np.asarray(a).astype(dtype).reshape(-1, S) for a in args]
-    V = np.zeros((fn.sz_w(), S), dtype=dtype)
-    outs = [np.zeros((fn.nnz_out(i), S), dtype=dtype) for i in range(fn.n_out())]
+    V = np.zeros((prog.n_work, S), dtype=dtype)
+    outs = [np.zeros((n, S), dtype=dtype) for n in prog.out_sizes]
     one = dtype(1)
     with np.errstate(all="ignore"):
-        for k in range(fn.n_instructions()):
-            op = fn.instruction_id(k)
-            i = fn.instruction_input(k)
-            o = fn.instruction_output(k)
+        for k, ins_k in enumerate(prog.instructions):
+            op, i, o = ins_k.op, ins_k.ins, ins_k.out
             if op == ca.OP_INPUT:
                 V[o[0]] = ins[i[0]][i[1]]
             elif op == ca.OP_OUTPUT:
                 outs[o[0]][o[1]] = V[i[0]]
             elif op == ca.OP_CONST:
-                V[o[0]] = dtype(fn.instruction_constant(k))
+                V[o[0]] = dtype(ins_k.const)
             else:
                 a = V[i[0]]
-                b = V[i[1]] if len(i) > 1 else None
+                b = None if len(i) < 2 else (V[i[1]] if i[1] >= 0 else np.full(S, ins_k.const, dtype=dtype))
                 v = _OPS[op](a, b, one)
                 if op in _LIBM and libm_ulps is not None:
                     direction = ((k * 2654435761) >> 7) % 3 - 1          # -1, 0, +1, fixed per instruction
@@ -215,7 +221,7 @@ _OPS = {
     ca.OP_SQRT: lambda a, b, one: np.sqrt(a), ca.OP_POW: lambda a, b, one: np.power(a, b),
     ca.OP_CONSTPOW: lambda a, b, one: np.power(a, b), ca.OP_SIGN: lambda a, b, one: np.sign(a),
     ca.OP_FABS: lambda a, b, one: np.abs(a), ca.OP_FMIN: lambda a, b, one: np.fmin(a, b),
-    ca.OP_FMAX: lambda a, b, one: np.fmax(a, b),
+    ca.OP_FMAX: lambda a, b, one: np.fmax(a, b),   # the C's ternaries: the same for non-NaN operands
     ca.OP_LT: lambda a, b, one: (a < b).astype(a.dtype), ca.OP_LE: lambda a, b, one: (a <= b).astype(a.dtype),
     ca.OP_EQ: lambda a, b, one: (a == b).astype(a.dtype), ca.OP_NE: lambda a, b, one: (a != b).astype(a.dtype),
     ca.OP_NOT: lambda a, b, one: (a == 0).astype(a.dtype),
@@ -224,6 +230,7 @@ _OPS = {
     ca.OP_IF_ELSE_ZERO: lambda a, b, one: np.where(a != 0, b, 0 * b),
     ca.OP_SIN: lambda a, b, one: np.sin(a), ca.OP_COS: lambda a, b, one: np.cos(a),
     ca.OP_EXP: lambda a, b, one: np.exp(a), ca.OP_LOG: lambda a, b, one: np.log(a),
+    emit.OP_CBRT: lambda a, b, one: np.cbrt(a),
 }
 
 #: Ensemble of the replay estimate: column 0 numpy's libm as is, the others every libm result
@@ -249,6 +256,7 @@ def replay_tolerance(ctrl, inputs) -> np.ndarray:
         In ``example_output.txt`` order (tick and fault: 0, exact).
     """
     prec = ctrl.spec.precision
+    prog = emit.rewrite(emit.program(ctrl.kernel), prec)       # what the generated C executes
     dtype = np.float32 if prec == "float" else np.float64
     ulps = np.array([0] + [1] * (ENSEMBLE - 1))
     ulps_dir = np.array([1] + [(-1) ** c for c in range(1, ENSEMBLE)])
@@ -266,7 +274,7 @@ def replay_tolerance(ctrl, inputs) -> np.ndarray:
             continue
         cols = [np.repeat(np.atleast_1d(np.asarray(a, float)).ravel()[:, None], ENSEMBLE, axis=1) for a in args]
         cols[0] = x
-        x, u_sat, u_cmd, msg = _evaluate(ctrl.kernel, cols, dtype, ulps * ulps_dir)
+        x, u_sat, u_cmd, msg = _evaluate(prog, cols, dtype, ulps * ulps_dir)
         torque = np.minimum(np.maximum(u_sat, lo), hi)
         emu = np.vstack([torque, u_cmd, msg]).astype(float)
         want = np.concatenate([out.torque, out.torque_cmd, out.message.vector])[:, None]
