@@ -23,6 +23,7 @@ import os
 import re
 import shutil
 import subprocess
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -32,7 +33,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import ParameterError, SymformError
-from . import emit, errorbound, templates
+from . import emit, errorbound, targets, templates
 from .discrete import (FAULTS, MESSAGE, ControllerInput, ControllerSpec, ControllerState, DiscreteController,
                        Message, Slot, StepOutput)
 
@@ -262,6 +263,13 @@ def _values(ctrl: DiscreteController, work: dict) -> dict:
     cfg = spec.law
     fmt3 = lambda v: ", ".join(f"{x:g}" for x in v)  # noqa: E731
     flags = " ".join(STRICT_FLAGS + OPT_FLAGS + (FLOAT_FLAGS if single else ()))
+    tgt = targets.target(spec.target)
+    cross = tgt.name != "host"
+    cost = (f"binary32 (the default of this target). {tgt.double_cost[0].upper()}{tgt.double_cost[1:]}."
+            if single else f"binary64. On this target {tgt.double_cost}.")
+    if not single and tgt.precision == "float":
+        cost += " Regenerate with --precision float for flight."
+    cost = "\n * ".join(textwrap.wrap(cost, 86))
     sizes = struct_sizes(ctrl)
     table = "| bit | name | meaning |\n|---|---|---|\n" + "\n".join(
         f"| {v} | `{up}_FAULT_{k}` | {doc} |" for k, (v, doc) in FAULTS.items())
@@ -294,7 +302,11 @@ def _values(ctrl: DiscreteController, work: dict) -> dict:
         "ZERO": lit(0.0), "ONE": lit(1.0),
         "SYMFORM_VERSION": __version__, "CASADI_VERSION": ca.__version__,
         "PROTOCOL": cfg.name, "LAW": cfg.describe(), "PRECISION": prec,
-        "CFLAGS": flags,
+        "CFLAGS": flags, "TARGET": tgt.name, "TARGET_DESC": tgt.description, "TARGET_FPU": tgt.fpu,
+        "PRECISION_COST": cost, "CC_DEFAULT": tgt.cc, "HOSTCC": "cc" if cross else "$(CC)",
+        "SIZE": "arm-none-eabi-size" if cross else "size",
+        "ARCH": " ".join(tgt.arch_flags + (("-ffunction-sections", "-fdata-sections") if cross else ())),
+        "ALL_EXTRA": "" if cross else "example",
         "TOLERANCE_NOTE": TOLERANCE_NOTE.format(p=p, fmt="binary32" if single else "binary64",
                                                 ens=errorbound.ENSEMBLE, kappa=errorbound.KAPPA,
                                                 u="2^-24" if single else "2^-53"),

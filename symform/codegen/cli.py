@@ -1,7 +1,8 @@
 """The ``symform codegen`` subcommand (wired into :mod:`symform.cli` by :func:`register`).
 
     symform codegen --out DIR [--scenario paper|FILE.toml] [--protocol SIDO] [--drone 1]
-                    [--precision double|float] [--max-in-degree M] [--period 0.001]
+                    [--target host|cortex-m4|cortex-m7] [--precision double|float]
+                    [--max-in-degree M] [--period 0.001]
                     [--dt-max S] [--prefix NAME] [--aux euler|implicit]
                     [--differentiator euler|implicit] [--neighbour-delay rate|accel|hold]
                     [--check]
@@ -32,7 +33,13 @@ def register(subparsers) -> argparse.ArgumentParser:
     c.add_argument("--scenario", default="paper", help="built-in name or TOML file (default: paper)")
     c.add_argument("--protocol", default="SIDO", help="protocol of the scenario (default: SIDO)")
     c.add_argument("--drone", type=int, default=1, help="follower whose parameters and inputs are used (default: 1)")
-    c.add_argument("--precision", choices=list(PRECISIONS), default="double")
+    from .targets import TARGETS
+
+    c.add_argument("--target", choices=list(TARGETS), default="host",
+                   help="build target: Makefile compiler and flags, and the default precision "
+                        "(float on single-precision-FPU targets such as cortex-m4; default: host)")
+    c.add_argument("--precision", choices=list(PRECISIONS), default=None,
+                   help="real type (default: the target's: double on host and cortex-m7, float on cortex-m4)")
     c.add_argument("--max-in-degree", type=int, help="neighbour slots (default: the graph's largest in-degree)")
     c.add_argument("--period", type=float, default=1e-3, help="sampling period in s (default: 0.001)")
     c.add_argument("--dt-max", type=float, help="largest accepted period in s (default: 2 x period)")
@@ -54,7 +61,10 @@ def run_codegen(args) -> int:
     from .discrete import Discretisation, spec_from_scenario
 
     sc = scn.load(args.scenario)
-    changes = {"precision": args.precision, "period": args.period, "prefix": args.prefix,
+    from .targets import target
+
+    precision = args.precision or target(args.target).precision
+    changes = {"precision": precision, "period": args.period, "prefix": args.prefix, "target": args.target,
                "discretisation": Discretisation(aux=args.aux, differentiator=args.differentiator),
                "neighbour_delay": args.neighbour_delay}
     if args.max_in_degree is not None:
@@ -69,7 +79,7 @@ def run_codegen(args) -> int:
     steps = 100
     # the recording: the formation with the scenario's slot counts (other drones may need more
     # slots than this one); the recorded drone's slots are padded to max_in_degree
-    sil_changes = {k: v for k, v in changes.items() if k != "max_in_degree"}
+    sil_changes = {k: v for k, v in changes.items() if k not in ("max_in_degree", "target")}
     run = sil.run(sc, args.protocol, horizon=steps * spec.period, backend="python", record=args.drone,
                   spec_changes=sil_changes)
     folder = cgen.generate(spec, Path(args.out), recording=run.recording)
@@ -79,9 +89,11 @@ def run_codegen(args) -> int:
         cc = cgen.compiler()
         if cc is None:
             raise SymformError("--check: no C compiler found (set $CC, or install gcc)")
-        for target in ([f"CC={cc}"], [f"CC={cc}", "check"]):
-            r = subprocess.run(["make", "-s", *target], cwd=folder.path, capture_output=True, text=True)
+        # the replay runs on this machine (HOSTCC); a cross target's library is built by `make`
+        # with its own compiler, which --check does not need
+        for goal in ([f"HOSTCC={cc}", "example"], [f"HOSTCC={cc}", "check"]):
+            r = subprocess.run(["make", "-s", *goal], cwd=folder.path, capture_output=True, text=True)
             if r.returncode != 0:
-                raise SymformError(f"make {' '.join(target)} failed in {folder.path}:\n{r.stdout}{r.stderr}")
+                raise SymformError(f"make {' '.join(goal)} failed in {folder.path}:\n{r.stdout}{r.stderr}")
         print(r.stdout.strip(), flush=True)
     return 0

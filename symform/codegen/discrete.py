@@ -189,6 +189,9 @@ class ControllerSpec:
     discretisation : Discretisation
     neighbour_delay : str
         One of :data:`NEIGHBOUR_DELAY`.
+    target : str
+        Build target of the folder (:data:`symform.codegen.targets.TARGETS`): the Makefile's
+        compiler and machine flags; it does not change what a step computes.
 
     Neighbour weights ``a_ij`` and the pinning weight ``b_i0`` are run-time inputs (per slot),
     so a dropped link only needs its valid flag cleared.
@@ -205,6 +208,7 @@ class ControllerSpec:
     prefix: str = "symform_ctrl"
     discretisation: Discretisation = field(default_factory=Discretisation)
     neighbour_delay: str = "rate"
+    target: str = "host"
 
     def __post_init__(self):
         p = ProblemList("controller specification")
@@ -233,6 +237,10 @@ class ControllerSpec:
                   "not starting with " + ", ".join(_RESERVED_PREFIXES) + ")", self.prefix)
         if self.neighbour_delay not in NEIGHBOUR_DELAY:
             p.add("neighbour_delay", "one of " + ", ".join(map(repr, NEIGHBOUR_DELAY)), self.neighbour_delay)
+        from .targets import TARGETS
+
+        if self.target not in TARGETS:
+            p.add("target", "one of " + ", ".join(map(repr, TARGETS)), self.target)
         p.raise_if_any(ParameterError)
         object.__setattr__(self, "max_in_degree", int(m))
         object.__setattr__(self, "period", float(T))
@@ -260,6 +268,7 @@ class ControllerSpec:
             "max_in_degree": self.max_in_degree, "period": self.period, "dt_max": self.dt_max,
             "precision": self.precision, "prefix": self.prefix,
             "discretisation": self.discretisation.to_dict(), "neighbour_delay": self.neighbour_delay,
+            "target": self.target,
         }
 
 

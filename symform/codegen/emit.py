@@ -169,9 +169,10 @@ def _function_c(prog: Program, precision: str) -> str:
     lines = [f"/* {prog.name}: (" + ", ".join(f"{n}[{s}]" for n, s in zip(prog.in_names, prog.in_sizes))
              + ") -> (" + ", ".join(f"{n}[{s}]" for n, s in zip(prog.out_names, prog.out_sizes)) + ") */",
              f"int {prog.name}(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem)",
-             "{", "  (void)iw; (void)w; (void)mem;"]
+             "{"]
     for k in range(0, len(used), 12):
         lines.append("  casadi_real " + ", ".join(f"a{u}" for u in used[k:k + 12]) + ";")
+    lines.append("  (void)iw; (void)w; (void)mem;")
     for ins in prog.instructions:
         if ins.op == ca.OP_INPUT:
             lines.append(f"  a{ins.out[0]}=arg[{ins.ins[0]}][{ins.ins[1]}];")

@@ -11,7 +11,12 @@ HEADER = r"""/* @P@.h -- discrete-time attitude controller of one follower drone
  * expressions; do not edit (regenerate with `symform codegen`). See README.md.
  *
  * Protocol @PROTOCOL@ (@LAW@), @PRECISION@ precision, @M@ neighbour slots, nominal period
- * @PERIOD_S@ s. Controller parameters (gains, inertia, torque bounds, differentiator) are
+ * @PERIOD_S@ s.
+ *
+ * Target @TARGET@: @TARGET_DESC@; FPU: @TARGET_FPU@.
+ * Precision: @PRECISION_COST@
+ *
+ * Controller parameters (gains, inertia, torque bounds, differentiator) are
  * compiled in as constants; neighbour weights a_ij and the pinning weight b_i0 are inputs.
  * Units: rad, rad/s, rad/s^2, s, N m. No dynamic memory, no recursion, no static state:
  * everything lives in the caller's structs, and @P@_step is reentrant.
@@ -129,8 +134,8 @@ SOURCE = r"""/* @P@.c -- C API of the generated controller (see @P@.h, README.md
 #include <float.h>
 #include <math.h>
 
-#if defined(__FAST_MATH__)
-#error "@P@: do not compile with -ffast-math: it deletes the NaN/Inf checks of this file"
+#if defined(__FAST_MATH__) || defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__
+#error "@P@: do not compile with -ffast-math or -ffinite-math-only: they delete the NaN/Inf checks of this file"
 #endif
 
 /* casadi_real is the kernel's real type: it must be @P@_real */
@@ -518,31 +523,39 @@ int main(int argc, char **argv)
 }
 """
 
-MAKEFILE = r"""# Makefile of the generated controller @P@ (symform @SYMFORM_VERSION@).
-# Strict C99; never add -ffast-math (it deletes the NaN/Inf checks; @P@.c refuses it).
-# -ffp-contract=off keeps a*b+c unfused so results match the Python reference bit for bit
-# on x86-64; a flight build may drop it (fused multiply-add changes results by round-off).
-CC ?= cc
-CFLAGS ?= @CFLAGS@
+MAKEFILE = r"""# Makefile of the generated controller @P@ (symform @SYMFORM_VERSION@), target @TARGET@.
+# Strict C99; never add -ffast-math or -ffinite-math-only (they delete the NaN/Inf checks;
+# @P@.c refuses them). -ffp-contract=off keeps a*b+c unfused so results match the Python
+# reference bit for bit on x86-64; a flight build may drop it (fused multiply-add changes
+# results by round-off).
+#   make            lib@P@.a for the target (CC, ARCH)
+#   make check      replays example_input.txt on this machine (HOSTCC) against the reference
+ifeq ($(origin CC),default)
+CC = @CC_DEFAULT@
+endif
+HOSTCC ?= @HOSTCC@
+SIZE ?= @SIZE@
+ARCH = @ARCH@
+WARN = @CFLAGS@
+CFLAGS ?= $(WARN) $(ARCH)
 LDLIBS = -lm
 OBJ = @P@.o @P@_kernel.o
+SRC = @P@.c @P@_kernel.c
 
-all: example lib@P@.a
-
-example: main.o $(OBJ)
-	$(CC) $(CFLAGS) -o $@ main.o $(OBJ) $(LDLIBS)
+all: lib@P@.a @ALL_EXTRA@
 
 lib@P@.a: $(OBJ)
 	$(AR) rcs $@ $(OBJ)
-
-main.o: main.c @P@.h
-	$(CC) $(CFLAGS) -c main.c -o $@
 
 @P@.o: @P@.c @P@.h @P@_kernel.h
 	$(CC) $(CFLAGS) -c @P@.c -o $@
 
 @P@_kernel.o: @P@_kernel.c @P@_kernel.h
 	$(CC) $(CFLAGS) -c @P@_kernel.c -o $@
+
+# the example runs on the build machine (the same C, the same precision, host code)
+example: main.c $(SRC) @P@.h @P@_kernel.h
+	$(HOSTCC) $(WARN) -o $@ main.c $(SRC) $(LDLIBS)
 
 # replay the recorded inputs and compare with the Python reference outputs
 check: example
@@ -553,10 +566,10 @@ stack:
 	$(CC) $(CFLAGS) -fstack-usage -c @P@.c -o stack_api.o
 	$(CC) $(CFLAGS) -fstack-usage -c @P@_kernel.c -o stack_kernel.o
 	cat stack_api.su stack_kernel.su
-	size stack_api.o stack_kernel.o
+	$(SIZE) stack_api.o stack_kernel.o
 
 clean:
-	rm -f example main.o $(OBJ) lib@P@.a stack_api.o stack_kernel.o stack_api.su stack_kernel.su
+	rm -f example $(OBJ) lib@P@.a stack_api.o stack_kernel.o stack_api.su stack_kernel.su
 
 .PHONY: all check stack clean
 """
