@@ -43,8 +43,9 @@ __all__ = ["STRICT_FLAGS", "OPT_FLAGS", "FLOAT_FLAGS", "FILES", "GeneratedFolder
 
 #: The strict warning set every generated file must pass (tests compile with it).
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
-#: Optimisation flags of the Makefile and the tests (never -ffast-math).
-OPT_FLAGS = ("-O2", "-ffp-contract=off")
+#: Optimisation flags of the Makefile and the tests (never -ffast-math). -fno-math-errno lets
+#: sqrtf be the FPU's square root instead of a libm call that sets errno (results unchanged).
+OPT_FLAGS = ("-O2", "-ffp-contract=off", "-fno-math-errno")
 #: Added in single precision: any implicit double left in the code is an error.
 FLOAT_FLAGS = ("-Wdouble-promotion", "-Wfloat-conversion")
 

@@ -5,7 +5,7 @@
                     [--max-in-degree M] [--period 0.001]
                     [--dt-max S] [--prefix NAME] [--aux euler|implicit]
                     [--differentiator euler|implicit] [--neighbour-delay rate|accel|hold]
-                    [--check]
+                    [--check] [--fmu]
 
 Writes the controller folder of one follower of the scenario (its gains, inertia and
 bounds); ``--check`` also builds it with ``make`` and replays the recorded inputs against
@@ -50,6 +50,8 @@ def register(subparsers) -> argparse.ArgumentParser:
     c.add_argument("--neighbour-delay", choices=list(NEIGHBOUR_DELAY), default="rate",
                    help="compensation of the one-period-old neighbour data")
     c.add_argument("--check", action="store_true", help="also run `make check` in the folder")
+    c.add_argument("--fmu", action="store_true",
+                   help="also write <prefix>.fmu: an FMI 2.0 co-simulation FMU of the controller (binaries/linux64)")
     c.set_defaults(func=run_codegen)
     return c
 
@@ -85,6 +87,10 @@ def run_codegen(args) -> int:
     folder = cgen.generate(spec, Path(args.out), recording=run.recording)
     print(f"wrote {len(folder.files)} files to {folder.path}: " + ", ".join(p.name for p in folder.files),
           flush=True)
+    if args.fmu:
+        from .fmu import write_fmu
+
+        print(f"wrote the FMI 2.0 co-simulation FMU {write_fmu(folder)}", flush=True)
     if args.check:
         cc = cgen.compiler()
         if cc is None:

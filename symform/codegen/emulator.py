@@ -142,7 +142,7 @@ def build_image(folder: GeneratedFolder, core: str, build_dir: str | Path, opt: 
     from .cgen import compile_flags
 
     flags = [f for f in compile_flags(folder.spec.precision) if not f.startswith("-O")] + [opt] + list(c.flags) \
-        + ["-ffunction-sections", "-fdata-sections", "-ffreestanding"]
+        + ["-ffunction-sections", "-fdata-sections"]
     objs = []
     for src in list(folder.sources) + [build / "harness.c"]:
         obj = build / (Path(src).stem + ".o")
