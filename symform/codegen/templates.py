@@ -131,15 +131,15 @@ SOURCE = r"""/* @P@.c -- C API of the generated controller (see @P@.h, README.md
 #include "@P@.h"
 #include "@P@_kernel.h"
 
-#include <float.h>
-#include <math.h>
+#include <string.h>
 
 #if defined(__FAST_MATH__) || defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__
 #error "@P@: do not compile with -ffast-math or -ffinite-math-only: they delete the NaN/Inf checks of this file"
 #endif
 
-/* casadi_real is the kernel's real type: it must be @P@_real */
+/* casadi_real is the kernel's real type: it must be @P@_real; the kernel takes 8 inputs, 4 outputs */
 typedef char @P@_real_matches_kernel[(sizeof(casadi_real) == sizeof(@P@_real)) ? 1 : -1];
+typedef char @P@_kernel_arity[(@P@_kernel_SZ_ARG == 8 && @P@_kernel_SZ_RES == 4) ? 1 : -1];
 
 /* work arrays, sized from the generated kernel header (at least 1: C has no empty arrays) */
 #define @UP@_SZ_ARG (@P@_kernel_SZ_ARG > @P@_idle_kernel_SZ_ARG ? @P@_kernel_SZ_ARG : @P@_idle_kernel_SZ_ARG)
@@ -155,14 +155,28 @@ static const @P@_real @P@_upper[3] = {@UPPER@};
 static const @P@_real @P@_safe[3] = {@SAFE@};
 
 /* Finite test that survives every optimisation level: false for NaN and +-Inf. A test such
- * as v == v is simplified away by CasADi and by -ffast-math; fabs(v) <= max is not. */
-static int @P@_finite(@P@_real v) { return @FABS@(v) <= @REAL_MAX@; }
+ * as v == v is simplified away by CasADi and by -ffast-math; an integer test of the IEEE
+ * exponent field (all ones: Inf or NaN) is not floating-point arithmetic at all. */
+typedef @UINT@ @P@_bits;
+typedef char @P@_bits_match_real[(sizeof(@P@_bits) == sizeof(@P@_real)) ? 1 : -1];
+
+static int @P@_finite(@P@_real v)
+{
+    @P@_bits u;
+    memcpy(&u, &v, sizeof u);
+    return (u & @EXP_MASK@) != @EXP_MASK@;
+}
 
 static int @P@_all_finite(const @P@_real *v, int n)
 {
-    int i, ok = 1;
-    for (i = 0; i < n; ++i) ok &= @P@_finite(v[i]);
-    return ok;
+    int i;
+    @P@_bits bad = 0u;
+    for (i = 0; i < n; ++i) {
+        @P@_bits u;
+        memcpy(&u, &v[i], sizeof u);
+        bad |= (@P@_bits)((u & @EXP_MASK@) == @EXP_MASK@);
+    }
+    return bad == 0u;
 }
 
 void @P@_init(@P@_state *state)
@@ -240,44 +254,39 @@ uint32_t @P@_step(@P@_state *state, const @P@_input *in, @P@_output *out)
         fault |= @UP@_FAULT_PARAM;
         b = @ZERO@;
     }
-    for (i = 0; i < 3; ++i) {
-        lead[i] = in->theta0[i];
-        lead[3 + i] = in->dtheta0[i];
-        lead[6 + i] = in->ddtheta0[i];
+    for (i = 0; i < 3; ++i) {             /* copy when pinned, zero otherwise (never read then) */
+        lead[i] = b > @ZERO@ ? in->theta0[i] : @ZERO@;
+        lead[3 + i] = b > @ZERO@ ? in->dtheta0[i] : @ZERO@;
+        lead[6 + i] = b > @ZERO@ ? in->ddtheta0[i] : @ZERO@;
     }
-    if (b > @ZERO@) {
-        if (!@P@_all_finite(lead, 9)) fault |= @UP@_FAULT_INPUT;
-    } else {
-        for (i = 0; i < 9; ++i) lead[i] = @ZERO@;
-    }
+    if (b > @ZERO@ && !@P@_all_finite(lead, 9)) fault |= @UP@_FAULT_INPUT;
 
     /* neighbour slots: an unused slot is never read (its data may be anything) */
     for (k = 0; k < @UP@_MAX_IN_DEGREE; ++k) {
         const @P@_slot *s = &in->nbr[k];
-        @P@_real m[9];
-        weight[k] = @ZERO@;
-        for (i = 0; i < 9; ++i) nbr[9 * k + i] = @ZERO@;
-        if (s->valid == 0 || s->msg.fault != 0u) continue;
-        if (!@P@_finite(s->weight)) {
+        @P@_real *m = &nbr[9 * k];
+        int used = s->valid != 0 && s->msg.fault == 0u;
+        if (used && !@P@_finite(s->weight)) {
             fault |= @UP@_FAULT_INPUT;
-            continue;
-        }
-        if (s->weight < @ZERO@) {
+            used = 0;
+        } else if (used && s->weight < @ZERO@) {
             fault |= @UP@_FAULT_PARAM;
-            continue;
+            used = 0;
+        } else if (used && !(s->weight > @ZERO@)) {
+            used = 0;
         }
-        if (!(s->weight > @ZERO@)) continue;
+        /* copy (a used slot) or zero (an unused one, never read) in one pass, no memset */
         for (i = 0; i < 3; ++i) {
-            m[i] = s->msg.theta[i];
-            m[3 + i] = s->msg.omega[i];
-            m[6 + i] = s->msg.accel[i];
+            m[i] = used ? s->msg.theta[i] : @ZERO@;
+            m[3 + i] = used ? s->msg.omega[i] : @ZERO@;
+            m[6 + i] = used ? s->msg.accel[i] : @ZERO@;
         }
-        if (!@P@_all_finite(m, 9)) {
+        if (used && !@P@_all_finite(m, 9)) {
             fault |= @UP@_FAULT_INPUT;
-            continue;
+            used = 0;
+            for (i = 0; i < 9; ++i) m[i] = @ZERO@;
         }
-        for (i = 0; i < 9; ++i) nbr[9 * k + i] = m[i];
-        weight[k] = s->weight;
+        weight[k] = used ? s->weight : @ZERO@;
     }
     if (fault == 0u) {
         c = b;
@@ -287,9 +296,8 @@ uint32_t @P@_step(@P@_state *state, const @P@_input *in, @P@_output *out)
 
     if (fault == 0u) {
         first = state->started ? @ZERO@ : @ONE@;
-        for (i = 0; i < @UP@_SZ_ARG; ++i) arg[i] = 0;
-        for (i = 0; i < @UP@_SZ_RES; ++i) res[i] = 0;
-        /* every input pointer is set: a NULL input would silently read as zeros */
+        /* every input and output pointer is set (the kernel takes exactly 8 and 4): a NULL
+         * input would silently read as zeros */
         arg[0] = state->x;
         arg[1] = y;
         arg[2] = nbr;
