@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from codegen_support import CC, build, needs_cc, needs_make, recording
-from symform.codegen import cgen, emulator
+from symform.codegen import emulator
 from symform.codegen.discrete import ControllerSpec
 
 needs_emulator = pytest.mark.skipif(emulator.missing() is not None, reason=str(emulator.missing()))

@@ -91,11 +91,9 @@ def toolchain() -> str | None:
 
 
 def unicorn_available() -> bool:
-    try:
-        import unicorn  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    import importlib.util
+
+    return importlib.util.find_spec("unicorn") is not None
 
 
 def missing() -> str | None:
@@ -202,7 +200,7 @@ class Machine:
         if self._a_profile:
             uc.reg_write(A.UC_ARM_REG_C1_C0_2, uc.reg_read(A.UC_ARM_REG_C1_C0_2) | (0xF << 20))   # CP10/11
             uc.reg_write(A.UC_ARM_REG_FPEXC, 0x40000000)                                        # FPEXC.EN
-        self.types = t = _ctypes_types(spec, self.nx)
+        self.types = _ctypes_types(spec, self.nx)
         for name in ("state", "input", "output"):
             if f"sf_{name}" not in image.symbols:  # pragma: no cover - defined by the harness
                 raise CodegenError(f"the image has no sf_{name}")

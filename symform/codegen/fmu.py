@@ -100,7 +100,7 @@ def _model_description(folder: GeneratedFolder, ident: str, vs: list) -> str:
         if v.causality == "output":
             attrs += ' initial="exact"'
         if v.type == "Real":
-            body = f'<Real start="0.0"' + (f' unit="{v.unit}"' if v.unit else "") + "/>"
+            body = '<Real start="0.0"' + (f' unit="{v.unit}"' if v.unit else "") + "/>"
         else:
             body = '<Integer start="0"/>'
         rows.append(f"    <ScalarVariable {attrs}>{body}</ScalarVariable>")

@@ -678,6 +678,16 @@ samples (time = tick · T). @PRECISION_NOTE@
 No dynamic memory, no recursion; the kernel's work arrays are local arrays of `@P@_step`,
 sized by the macros of `@P@_kernel.h`. The step's stack frame is its local arrays plus
 register spills, and the kernel's frame below it: `make stack` prints the compiler's figures
-for your toolchain. Instructions per step are counted by `benchmarks/codegen_callgrind.py` in
-the symform repository.
+for your toolchain. Instructions per step are counted by `benchmarks/codegen_callgrind.py`
+(host, callgrind) and `benchmarks/codegen_target.py` (Cortex-M4F/M7 in an emulator) in the
+symform repository.
+
+## Target and co-simulation
+
+This folder was generated for target `@TARGET@` (@TARGET_DESC@): `make` builds
+`lib@P@.a` with `CC` and the target's flags (`ARCH` in the Makefile); `make check` always
+replays on the build machine (`HOSTCC`). `symform codegen --target cortex-m4|cortex-m7|host`
+picks the precision and flags; `symform codegen --fmu` also writes `@P@.fmu`, an FMI 2.0
+co-simulation FMU of this controller (inputs and outputs named with units; one controller
+step per period T in `fmi2DoStep`).
 """
