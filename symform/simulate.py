@@ -1,11 +1,9 @@
 """Simulation of a :class:`~symform.closedloop.Formation` with CasADi (the *how*).
 
-Fixed-step methods (``"rk4"``, default, and ``"euler"``) are built as one CasADi function
-for the whole run: one step (the formation's right-hand side, plus the per-step metric
-accumulator of :mod:`symform.metrics`) folded over the ``sample_every`` steps of a stored
-sample interval, that fold repeated with ``mapaccum`` over the intervals. A run is **one**
-call (or a few, when progress is shown); nothing steps from Python, and only the
-decimated samples and the per-interval aggregates are kept.
+Fixed-step methods (``"rk4"``, default, and ``"euler"``) are one CasADi function for the whole
+run: one step (the formation's right-hand side and the metric accumulator of :mod:`symform.metrics`)
+folded over a stored interval's ``sample_every`` steps, repeated with ``mapaccum``: one call (a few
+with progress), nothing steps from Python, only samples and per-interval aggregates are kept.
 
 The step fuses the integrator's stage arithmetic into the formation's per-drone kernels
 (:func:`_stage_kernels`, coupled by :meth:`~symform.closedloop.Formation.couple`); up to
@@ -16,15 +14,15 @@ on disk by the hash of the source) and repeated by a C loop - the compiled count
 Without a compiler, or with ``backend="vm"``, the ``mapaccum`` function runs in CasADi's
 virtual machine; both paths agree to round-off (``tests/test_native.py``).
 
-A formation with faults (:mod:`symform.faults`), or a run with an :class:`Envelope`, carries
-more than ``[x; k]`` from step to step: the delay line, the held attitudes and the envelope
-record (:class:`_Memory`), ``y = [x; k; mem]``. The step's arithmetic is still one flat
-function; only the delay line's shift stays outside it. Without faults and without an envelope
-the functions are exactly the fault-free ones (``tests/test_faults.py`` checks the bits). A run
-that leaves the envelope stops after the stored interval in which it did (the compiled loop
-checks a flag), and one that becomes non-finite stops at once; either raises
-:class:`~symform.errors.IntegrationError` naming the time, the drone and the signal, with what
-was computed in ``exc.result``.
+Every fixed-step run uses the same step and chunk functions: the carried vector is
+``z = [x; agg; k; mem]`` (:class:`_Memory`, laid out by :class:`symform.layout.Segments`), where
+``mem`` holds what faults and an :class:`Envelope` carry between steps (the delay line, the held
+attitudes, the envelope record) and is empty without them. A run that leaves the envelope
+stops after the stored interval in which it did (the compiled loop checks a flag), and one that
+becomes non-finite stops at once; either raises :class:`~symform.errors.IntegrationError` naming
+the time, the drone and the signal, with what was computed in ``exc.result``. The result object
+is :class:`~symform.result.SimulationResult` (re-exported here); :mod:`symform.run` is the
+bridge from a scenario to this function.
 
 ``"cvodes"`` (SUNDIALS, variable step) is available for smooth variants. With the
 sliding-mode terms its Newton iteration meets the infinite Jacobian of ``|x|^(1/2)`` at 0
@@ -33,32 +31,27 @@ try. Its metrics are computed from the stored samples only (it has no fixed step
 """
 from __future__ import annotations
 
-import json
 import math
 import os
 import threading
 import time as _time
 import warnings
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable
 
 import casadi as ca
 import numpy as np
 
-from . import __version__, native
-from .errors import IntegrationError, ParameterError, ProblemList, ResultFileError, SymformTypeError
-from .layout import AXES, FormationLayout
-from .metrics import AGG_BLOCK, accumulator, agg_block, initial_aggregate
+from . import __version__, native, options
+from .errors import IntegrationError, ParameterError, ProblemList, SymformTypeError
+from .layout import AXES, Block, FormationLayout, Segments
+from .metrics import accumulator, agg_block, initial_aggregate
+from .result import SimulationResult
 
 __all__ = ["METHODS", "BACKENDS", "simulate", "SimulationResult", "check_time_grid", "resolve_backend",
-           "native_chunk", "native_loop", "NativeFallbackWarning", "Envelope"]
+           "native_chunk", "native_loop", "NativeFallbackWarning", "Envelope", "VM_LOCK"]
 
-METHODS = {
-    "rk4": "classical Runge-Kutta 4, fixed step (default; suited to the sliding-mode terms)",
-    "euler": "explicit Euler, fixed step",
-    "cvodes": "SUNDIALS CVODES, variable step (smooth right-hand sides only)",
-}
+METHODS = options.METHODS
 
 #: Expand the formation to a flat SX graph up to this many drones (faster in the CasADi VM);
 #: above it the per-drone kernel stays mapped (MX), which keeps the graph linear in N.
@@ -186,18 +179,55 @@ def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int
     run is exactly what it was before faults existed (the same CasADi function).
     """
     from .closedloop import Formation
-    from .errors import Text, real_array
-
     if not isinstance(formation, Formation):
         raise SymformTypeError(f"formation: expected a symform.closedloop.Formation, received "
                                f"{type(formation).__name__}")
+    n_steps, x0, envelope = _checked_request(formation, x0, dt, horizon, sample_every, method, envelope)
+    backend = resolve_backend(backend)
+    n_chunks = n_steps // sample_every
+    if x0 is None:
+        x0 = formation.initial_state(np.zeros((formation.n, 3)), np.zeros((formation.n, 3)))
+    if envelope is not None:
+        _check_envelope_x0(formation, np.asarray(x0, dtype=float), envelope)
+    if method in ("rk4", "euler"):
+        from .stability import step_limit
+        from .errors import StabilityWarning
+
+        lim = step_limit(formation.topology, formation.gains, method, antisat=formation.config.antisat,
+                         faults=formation.faults, horizon=float(horizon))
+        if dt > lim.dt_max:
+            warnings.warn(lim.message(dt), StabilityWarning, stacklevel=2)
+    wall = _time.perf_counter()
+    if method == "cvodes":
+        data = _run_cvodes(formation, x0, dt, horizon, sample_every, n_chunks)
+    else:
+        data = _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, backend, envelope)
+    wall = _time.perf_counter() - wall
+    info = _meta(formation, meta, data, method, dt, horizon, sample_every, n_steps, wall, envelope)
+    result = SimulationResult(time=data["time"], x=data["x"], signals=data["signals"],
+                              aggregates=data["agg"], steps_per_chunk=data["steps"],
+                              layout=formation.layout, signal_layout=formation.signal_layout, meta=info)
+    _check_stop(result, formation, data.get("envelope_stop"), envelope)
+    res = result.signal("loop_residual")
+    if np.nanmax(np.abs(res)) > 1e-9 * max(1.0, float(np.nanmax(np.abs(result.signal("u_cmd"))))):
+        raise IntegrationError(
+            f"the neighbour-acceleration loop was not solved to tolerance: residual up to "
+            f"{np.nanmax(np.abs(res)):.3g} N m (contraction rate {formation.contraction:.4g}, "
+            f"{formation.sweeps} sweeps)", result=result)
+    return result
+
+
+def _checked_request(formation, x0, dt, horizon, sample_every, method, envelope):
+    """Every problem of a simulation request in one :class:`ParameterError`; returns
+    ``(steps, x0 as a flat array or None, envelope as an Envelope or None)``."""
+    from .errors import Text, real_array
+
     p = ProblemList("simulation request")
-    if method not in METHODS:
-        p.add("method", "one of " + ", ".join(map(repr, METHODS)), method)
+    METHODS.check(method, p)
     try:
         n_steps = check_time_grid(dt, horizon, sample_every)
     except ParameterError as exc:
-        p.items += [line.strip()[2:] for line in str(exc).splitlines()[1:]]
+        p.extend(exc)
         n_steps = None
     if x0 is not None:
         arr, why = real_array(x0)
@@ -219,12 +249,12 @@ def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int
             try:
                 envelope = Envelope(**envelope)
             except ParameterError as exc:
-                p.items += [line.strip()[2:] for line in str(exc).splitlines()[1:]]
+                p.extend(exc)
                 envelope = None
         else:
             p.add("envelope", "an Envelope or a dict with keys theta and/or omega", envelope)
             envelope = None
-    faults = getattr(formation, "faults", None)
+    faults = formation.faults
     if faults is not None:
         if method == "cvodes":
             p.add("method", "a fixed-step method ('rk4' or 'euler') for a formation with faults", method)
@@ -239,33 +269,16 @@ def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int
                 if not math.isclose(round(k) * float(dt), faults.delay.seconds, rel_tol=1e-9, abs_tol=1e-12):
                     p.add("dt", f"a step that divides the delay ({faults.delay.seconds:g} s)", dt)
     p.raise_if_any(ParameterError)
-    backend = resolve_backend(backend)
-    n_chunks = n_steps // sample_every
-    if x0 is None:
-        x0 = formation.initial_state(np.zeros((formation.n, 3)), np.zeros((formation.n, 3)))
-    if envelope is not None:
-        _check_envelope_x0(formation, np.asarray(x0, dtype=float), envelope)
-    if method in ("rk4", "euler"):
-        from .stability import step_limit
-        from .errors import StabilityWarning
+    return n_steps, x0, envelope
 
-        lim = step_limit(formation.topology, formation.gains, method, antisat=formation.config.antisat,
-                         faults=faults, horizon=float(horizon))
-        if dt > lim.dt_max:
-            import warnings
 
-            warnings.warn(lim.message(dt), StabilityWarning, stacklevel=2)
-    wall = _time.perf_counter()
-    if method == "cvodes":
-        data = _run_cvodes(formation, x0, dt, horizon, sample_every, n_chunks)
-    else:
-        data = _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, backend, envelope)
-    wall = _time.perf_counter() - wall
+def _meta(formation, meta, data, method, dt, horizon, sample_every, n_steps, wall, envelope) -> dict:
+    """The metadata stored with a result: ``meta``, the faults, the envelope, the settings, versions."""
     info = dict(meta or {})
-    if faults is not None:
+    if formation.faults is not None:
         from .faults import schedule_summary
 
-        info["faults"] = schedule_summary(faults, float(horizon))
+        info["faults"] = schedule_summary(formation.faults, float(horizon))
     if envelope is not None:
         info["envelope"] = envelope.to_dict()
     info.update({
@@ -277,17 +290,7 @@ def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int
         "symform_version": __version__, "casadi_version": ca.__version__,
         "u_lower": formation.bounds()[0].tolist(), "u_upper": formation.bounds()[1].tolist(),
     })
-    result = SimulationResult(time=data["time"], x=data["x"], signals=data["signals"],
-                              aggregates=data["agg"], steps_per_chunk=data["steps"],
-                              layout=formation.layout, signal_layout=formation.signal_layout, meta=info)
-    _check_stop(result, formation, data.get("envelope_stop"), envelope)
-    res = result.signal("loop_residual")
-    if np.nanmax(np.abs(res)) > 1e-9 * max(1.0, float(np.nanmax(np.abs(result.signal("u_cmd"))))):
-        raise IntegrationError(
-            f"the neighbour-acceleration loop was not solved to tolerance: residual up to "
-            f"{np.nanmax(np.abs(res)):.3g} N m (contraction rate {formation.contraction:.4g}, "
-            f"{formation.sweeps} sweeps)", result=result)
-    return result
+    return info
 
 
 def _law_dict(cfg) -> dict:
@@ -338,154 +341,113 @@ def _stage_kernels(formation, dt: float, method: str) -> list[ca.Function]:
     return out
 
 
-def _step_function(formation, dt: float, method: str, with_signals: bool = False,
-                   expand: bool | None = None) -> ca.Function:
-    """One step ``z -> z_next`` (and ``signals`` at the step's start when ``with_signals``).
+def _formation_step(formation, x, k, t, dt: float, method: str, H=None, delayed=None):
+    """``(x_next, signals, hold, newest)`` of step ``k`` (at ``t = k dt``) of the formation (MX), stages fused in.
 
-    ``z = [x; agg; k]``: the state, the chunk's running aggregate and the integer step count
-    ``k`` (time is ``k * dt``, never accumulated: TRAPS.md). The first stage gives the
-    signals the metrics need. A :class:`~symform.closedloop.Formation` is stepped with the
-    stage arithmetic fused into its per-drone kernels (:func:`_stage_kernels`); any other
-    object with ``rhs(x, t) -> (xdot, signals)`` is stepped through ``rhs``.
+    Without faults the stages are coupled by :meth:`~symform.closedloop.Formation.couple`, their
+    results kept split by level between stages (no formation-wide copies) and gathered once;
+    ``hold`` and ``newest`` are ``None``. With faults by
+    :meth:`~symform.closedloop.Formation.fault_couple`: the fault quantities of step ``k``
+    (weights, effectiveness, noise, hold, delayed data) are computed once at the step's start
+    and held over its stages (:mod:`symform.faults`); ``H`` (3 x N) are the held attitudes
+    carried from the last step, ``delayed`` (9 x N or ``None``) the delay line's oldest slot,
+    ``newest`` this step's slot, ``[Theta_m; Omega_m; tx]`` at the step's start.
     """
-    nx = formation.layout.size
-    nagg = AGG_BLOCK.size * formation.n
-    z = ca.MX.sym("z", nx + nagg + 1)                 # [x; agg; k]
-    x, agg, k = z[:nx], z[nx:nx + nagg], z[nx + nagg]
-    t = k * dt
-    if hasattr(formation, "couple"):
-        x_next, sig = _fused_step(formation, x, t, dt, method)
+    n, st = formation.n, formation.law.state
+    X = ca.reshape(x, st.size, n)
+    theta = X[st.slice("theta"), :]
+    hold = newest = None
+    if formation.faults is None:
+        X0, gather = formation.to_blocks(X), formation.from_blocks
+        first = [formation.consistency(theta)]
+
+        def couple(kernel, Xs, tt, extra):
+            return formation.couple(kernel, Xs, tt, extra, blocks=True)
     else:
-        k1, sig = formation.rhs(x, t)
-        fx = lambda xx, tt: formation.rhs(xx, tt)[0]  # noqa: E731
-        if method == "rk4":
-            k2 = fx(x + (dt / 2) * k1, t + dt / 2)
-            k3 = fx(x + (dt / 2) * k2, t + dt / 2)
-            k4 = fx(x + dt * k3, t + dt)
-            x_next = x + (dt / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
-        else:
-            x_next = x + dt * k1
-    agg_next = accumulator(formation)(agg, sig, t)
-    outs, names = [ca.vertcat(x_next, agg_next, k + 1)], ["z_next"]
-    if with_signals:
-        outs, names = outs + [sig], names + ["signals"]
-    step = ca.Function("step_sig" if with_signals else "step", [z], outs, ["z"], names)
-    if formation.n <= EXPAND_UP_TO if expand is None else expand:
-        # flat SX, common subexpressions merged (the RK stages share the leader's terms)
-        step = step.expand(step.name(), {"cse": True})
-    return step
+        from .faults import step_noise, step_values
 
+        sv = step_values(formation.faults, k, dt)
+        Z = step_noise(formation.faults, k, n)
+        omega = X[st.slice("omega"), :]
+        theta_m = theta if Z is None else theta + Z[:3, :]
+        omega_m = omega if Z is None else omega + Z[3:, :]
+        hold = ca.if_else(ca.repmat(sv["iso_prev"], 3, 1), H, theta_m)      # frozen from the first isolated step
+        X0, gather = X, (lambda M: M)                                        # noqa: E731
+        first = [formation.consistency(theta, sv["w_int"])]
 
-def _fused_step(formation, x, t, dt, method):
-    """``(x_next, signals)`` of one step, stages coupled by :meth:`Formation.couple`.
-
-    Stage results stay split by level between stages (no formation-wide copies); the new
-    state and the signals are gathered once.
-    """
-    n = formation.n
-    X = ca.reshape(x, formation.layout.block.size, n)
-    Xb = formation.to_blocks(X)
+        def couple(kernel, Xs, tt, extra):
+            return formation.fault_couple(kernel, Xs, tt, sv, Z, hold, delayed, extra)
     stages = _stage_kernels(formation, dt, method)
-    tab = _TABLEAU[method]
-    theta = X[formation.law.state.slice("theta"), :]
-    Xs, K, sig = Xb, None, None
-    for i, (c, _) in enumerate(tab):
-        extra = [formation.consistency(theta)] if i == 0 else [Xb, K]
-        outs = formation.couple(stages[i], Xs, t + c * dt if c else t, extra, blocks=True)
+    Xs, K = X0, None
+    for i, (c, _) in enumerate(_TABLEAU[method]):
+        outs = couple(stages[i], Xs, t + c * dt if c else t, first if i == 0 else [X0, K])
         Xs, K = outs[0], outs[2]
         if i == 0:
             th0, dth0, _ = formation.leader.function()(t)
-            sig = ca.vertcat(ca.reshape(formation.from_blocks(outs[3]), -1, 1), th0, dth0, outs[-1])
-    return ca.reshape(formation.from_blocks(Xs), -1, 1), sig
+            sig = ca.vertcat(ca.reshape(gather(outs[3]), -1, 1), th0, dth0, outs[-1])
+            if hold is not None:
+                newest = ca.reshape(ca.vertcat(theta_m, omega_m, outs[1]), -1, 1)
+    return ca.reshape(gather(Xs), -1, 1), sig, (None if hold is None else ca.reshape(hold, -1, 1)), newest
+
+
+#: ``[Theta; Omega]`` of one drone: the entries an :class:`Envelope` bounds (flat codes drone-major).
+ENVELOPE_BLOCK = Block([("theta", 3, "attitude", "rad"), ("omega", 3, "rates", "rad/s")])
 
 
 class _Memory:
-    """The state a run carries between steps besides ``x`` and ``k`` (faults, envelope): ``mem``.
+    """What a run carries between steps besides ``x`` and ``k`` (faults, envelope): ``mem``.
 
     ``buf``: the delay line, ``d`` slots of every drone's ``[Theta_m; Omega_m; tx]`` (9 N each),
     newest first; ``hold``: the held attitudes (3 N); ``env``: the envelope record
     ``[left, t, index, value]`` (``left`` 0/1; ``t`` the first time outside, ``index`` the
-    flat entry of ``[Theta; Omega]`` (drone-major), ``value`` its value; -1 before).
-    Offsets are relative to the start of ``mem``.
+    flat entry of :data:`ENVELOPE_BLOCK` per drone, ``value`` its value; -1 before); each may be
+    empty. :attr:`z` lays out a step's ``[x; agg; k; mem]``, :attr:`y` a chunk's ``[x; k; mem]``.
     """
 
     def __init__(self, formation, dt: float, envelope):
         n = formation.n
         faults = formation.faults
         self.kd = faults.delay.steps(dt) if faults is not None and faults.delay is not None else 0
-        nb, nh = 9 * n * self.kd, (3 * n if faults is not None else 0)
-        ne = 4 if envelope is not None else 0
-        self.buf, self.hold, self.env = slice(0, nb), slice(nb, nb + nh), slice(nb + nh, nb + nh + ne)
-        self.size = nb + nh + ne
+        self.layout = Segments([("buf", 9 * n * self.kd), ("hold", 3 * n if faults is not None else 0),
+                                ("env", 4 if envelope is not None else 0)])
+        self.buf, self.hold, self.env = (self.layout.slice(k) for k in ("buf", "hold", "env"))
+        self.size = self.layout.size
+        nx = formation.layout.size
+        self.nagg = agg_block(formation.signal_layout.block).size * n
+        self.z = Segments([("x", nx), ("agg", self.nagg), ("k", 1), ("mem", self.size)])
+        self.y = Segments([("x", nx), ("k", 1), ("mem", self.size)])
+        self.flag = self.y.slice("mem").start + self.env.start if envelope is not None else None
 
     def initial(self, formation, x0: np.ndarray) -> np.ndarray:
-        """``mem`` at the start: the delay line filled with the initial state at rest, no hold, no exit."""
+        """``y`` at the start: ``x0``, step 0, the delay line filled with the initial state at rest,
+        the hold at the initial attitude, no exit from the envelope."""
         st, n = formation.law.state, formation.n
         X = np.asarray(x0, dtype=float).reshape(n, st.size).T
         slot = np.vstack([X[st.slice("theta")], X[st.slice("omega")], np.zeros((3, n))]).T.ravel()
-        parts = [np.tile(slot, self.kd)]
-        if self.hold.stop > self.hold.start:
+        parts = [x0, [0.0], np.tile(slot, self.kd)]
+        if self.layout.length("hold"):
             parts.append(X[st.slice("theta")].T.ravel())
-        if self.env.stop > self.env.start:
+        if self.layout.length("env"):
             parts.append(np.array([0.0, -1.0, -1.0, 0.0]))
-        return np.concatenate(parts) if parts else np.zeros(0)
-
-
-def _extended(formation, envelope) -> bool:
-    """True when the run needs :class:`_Memory` (faults or an envelope): the extended step."""
-    return getattr(formation, "faults", None) is not None or envelope is not None
-
-
-def _fault_step(formation, x, k, t, dt, method, H, delayed):
-    """``(x_next, signals, hold, newest)`` of one step of a formation with faults.
-
-    ``H`` (3 x N) are the held attitudes carried from the last step, ``delayed`` (9 x N or
-    ``None``) the delay line's oldest slot. The fault quantities of step ``k`` (weights,
-    effectiveness, noise, hold, delayed data) are computed once at the step's start and held
-    over its stages (:mod:`symform.faults`). ``newest`` is this step's slot of the delay line,
-    ``[Theta_m; Omega_m; tx]`` at the step's start.
-    """
-    from .faults import step_noise, step_values
-
-    n, st = formation.n, formation.law.state
-    sch = formation.faults
-    X = ca.reshape(x, st.size, n)
-    sv = step_values(sch, k, dt)
-    Z = step_noise(sch, k, n)
-    theta, omega = X[st.slice("theta"), :], X[st.slice("omega"), :]
-    theta_m = theta if Z is None else theta + Z[:3, :]
-    omega_m = omega if Z is None else omega + Z[3:, :]
-    hold = ca.if_else(ca.repmat(sv["iso_prev"], 3, 1), H, theta_m)      # frozen from the first isolated step
-    stages = _stage_kernels(formation, dt, method)
-    tab = _TABLEAU[method]
-    Xs, K, sig, tx0 = X, None, None, None
-    for i, (c, _) in enumerate(tab):
-        extra = [formation.fault_consistency(theta, sv["w_int"])] if i == 0 else [X, K]
-        outs = formation.fault_couple(stages[i], Xs, t + c * dt if c else t, sv, Z, hold, delayed, extra)
-        Xs, K = outs[0], outs[2]
-        if i == 0:
-            tx0 = outs[1]
-            th0, dth0, _ = formation.leader.function()(t)
-            sig = ca.vertcat(ca.reshape(outs[3], -1, 1), th0, dth0, outs[-1])
-    newest = ca.reshape(ca.vertcat(theta_m, omega_m, tx0), -1, 1)
-    return ca.reshape(Xs, -1, 1), sig, ca.reshape(hold, -1, 1), newest
+        return np.concatenate(parts)
 
 
 def _envelope_update(formation, x_next, t_next, e, envelope):
     """The envelope record after a step: the first entry of ``[Theta; Omega]`` outside its bound."""
     n, st = formation.n, formation.law.state
     X = ca.reshape(x_next, st.size, n)
+    lay = FormationLayout(ENVELOPE_BLOCK, n)
     vals, bounds, codes = [], [], []
-    for name, bound, offset in (("theta", envelope.theta, 0), ("omega", envelope.omega, 3)):
+    for name, bound in (("theta", envelope.theta), ("omega", envelope.omega)):
         if bound is None:
             continue
         vals.append(ca.reshape(X[st.slice(name), :], -1, 1))               # drone-major: drone, axis
         bounds += [bound] * (3 * n)
-        codes += [6 * i + offset + a for i in range(n) for a in range(3)]
+        codes += lay.indices(name).ravel().tolist()
     v = ca.vertcat(*vals)
     out = ca.fabs(v) > ca.DM(bounds)
     code = ca.DM(codes)
-    big = float(6 * n + 1)
+    big = float(lay.size + 1)
     first = ca.mmin(ca.if_else(out, code, ca.DM.ones(len(codes)) * big))
     left = ca.mmax(out)
     value = ca.sum1(ca.if_else(code == first, v, ca.DM.zeros(len(codes))))
@@ -496,51 +458,51 @@ def _envelope_update(formation, x_next, t_next, e, envelope):
                       ca.if_else(was, e[3], ca.if_else(left, value, 0.0)))
 
 
-def _step_function_ext(formation, dt: float, method: str, with_signals: bool, expand, envelope) -> ca.Function:
-    """:func:`_step_function` with :class:`_Memory`: ``z = [x; agg; k; mem] -> z_next``.
+def _step_function(formation, dt: float, method: str, with_signals: bool, expand, envelope) -> ca.Function:
+    """One step ``z -> z_next`` (and ``signals`` at the step's start when ``with_signals``).
 
-    The step's arithmetic is one *core* function (expanded to flat SX like the fault-free
-    step); the delay line's shift by one slot stays outside it, a block copy in the MX graph
-    (one loop in the generated C rather than 9 N d assignments, which gcc compiles slowly).
+    ``z = [x; agg; k; mem]`` (:class:`_Memory`; time is ``k * dt``, never accumulated: TRAPS.md).
+    Expanded to flat SX (common subexpressions merged) up to :data:`EXPAND_UP_TO` drones: the
+    whole step when ``mem`` is empty, else a *core* function, the delay line's shift by one slot
+    staying outside it (one loop in the generated C rather than 9 N d assignments, slow in gcc).
     """
-    from .metrics import agg_block
-
     n = formation.n
-    nx = formation.layout.size
-    nagg = agg_block(formation.signal_layout.block).size * n
     mem = _Memory(formation, dt, envelope)
     faulty = formation.faults is not None
-    x, agg, k = ca.MX.sym("x", nx), ca.MX.sym("agg", nagg), ca.MX.sym("k")
+    z = ca.MX.sym("z", mem.z.size)
+    Zs = mem.z.split(z)
+    if mem.size:
+        x, agg, k = ca.MX.sym("x", formation.layout.size), ca.MX.sym("agg", mem.nagg), ca.MX.sym("k")
+    else:                                   # no memory: the step is built on z itself (no core function)
+        x, agg, k = Zs["x"], Zs["agg"], Zs["k"]
     H = ca.MX.sym("hold", 3, n) if faulty else None
     e = ca.MX.sym("env", 4) if envelope is not None else None
     delayed = ca.MX.sym("delayed", 9, n) if mem.kd else None
     t = k * dt
-    if faulty:
-        x_next, sig, hold, newest = _fault_step(formation, x, k, t, dt, method, H, delayed)
-    else:
-        x_next, sig = _fused_step(formation, x, t, dt, method)
-        hold = newest = None
-    core_in = [x, agg, k] + [v for v in (H, e, delayed) if v is not None]
+    x_next, sig, hold, newest = _formation_step(formation, x, k, t, dt, method, H, delayed)
     core_out = [x_next, accumulator(formation)(agg, sig, t)]
     core_out += [hold] if faulty else []
     core_out += [_envelope_update(formation, x_next, t + dt, e, envelope)] if envelope is not None else []
     core_out += [newest] if mem.kd else []
     core_out += [sig] if with_signals else []
-    core = ca.Function("step_core" + ("_sig" if with_signals else ""), core_in, core_out)
-    if formation.n <= EXPAND_UP_TO if expand is None else expand:
-        # flat SX, common subexpressions merged (the RK stages share the leader's terms)
-        core = core.expand(core.name(), {"cse": True})
-    z = ca.MX.sym("z", nx + nagg + 1 + mem.size)
-    zx, zagg, zk, m = z[:nx], z[nx:nx + nagg], z[nx + nagg], z[nx + nagg + 1:]
-    buf = m[mem.buf]
-    args = [zx, zagg, zk]
-    if faulty:
-        args.append(ca.reshape(m[mem.hold], 3, n))
-    if envelope is not None:
-        args.append(m[mem.env])
-    if mem.kd:
-        args.append(ca.reshape(buf[buf.numel() - 9 * n:], 9, n))
-    res = list(core(*args))
+    flat = formation.n <= EXPAND_UP_TO if expand is None else expand
+    m = mem.layout.split(Zs["mem"])
+    buf = m["buf"]
+    if mem.size:
+        core_in = [x, agg, k] + [v for v in (H, e, delayed) if v is not None]
+        core = ca.Function("step_core" + ("_sig" if with_signals else ""), core_in, core_out)
+        if flat:
+            core = core.expand(core.name(), {"cse": True})
+        args = [Zs["x"], Zs["agg"], Zs["k"]]
+        if faulty:
+            args.append(ca.reshape(m["hold"], 3, n))
+        if envelope is not None:
+            args.append(m["env"])
+        if mem.kd:
+            args.append(ca.reshape(buf[buf.numel() - 9 * n:], 9, n))
+        res = list(core(*args))
+    else:
+        res = core_out
     x_n, agg_n = res.pop(0), res.pop(0)
     parts = {}
     if faulty:
@@ -549,75 +511,52 @@ def _step_function_ext(formation, dt: float, method: str, with_signals: bool, ex
         parts["env"] = res.pop(0)
     if mem.kd:
         parts["buf"] = ca.vertcat(res.pop(0), buf[:buf.numel() - 9 * n])      # newest slot first
-    sig_out = res.pop(0) if with_signals else None
-    m_next = ca.vertcat(*[parts[name] for name in ("buf", "hold", "env") if name in parts])
-    outs, names = [ca.vertcat(x_n, agg_n, zk + 1, m_next)], ["z_next"]
+    m_next = [parts[name] for name in ("buf", "hold", "env") if name in parts]
+    outs, names = [ca.vertcat(x_n, agg_n, Zs["k"] + 1, *m_next)], ["z_next"]
     if with_signals:
-        outs, names = outs + [sig_out], names + ["signals"]
-    return ca.Function("step_sig" if with_signals else "step", [z], outs, ["z"], names)
+        outs, names = outs + [res.pop(0)], names + ["signals"]
+    step = ca.Function("step_sig" if with_signals else "step", [z], outs, ["z"], names)
+    if flat and not mem.size:
+        step = step.expand(step.name(), {"cse": True})
+    return step
 
 
 def _envelope_key(envelope):
     return None if envelope is None else (envelope.theta, envelope.omega)
 
 
-def _chunk_function_ext(formation, dt: float, sample_every: int, method: str, expand, envelope) -> ca.Function:
-    """:func:`_chunk_function` with :class:`_Memory`: ``y = [x; k; mem]``."""
-    from .metrics import agg_block
+def _chunk_function(formation, dt: float, sample_every: int, method: str, expand=None,
+                    envelope=None, signals: bool = False) -> ca.Function:
+    """One stored interval: ``y = [x; k; mem] -> (y_next, signals at its start, its aggregate)``.
 
-    expand = formation.n <= EXPAND_UP_TO if expand is None else bool(expand)
-    key = ("chunk_ext", float(dt), int(sample_every), method, expand, _envelope_key(envelope))
-    cache = formation.__dict__.setdefault("_sim_cache", {})
-    if key in cache:
-        return cache[key]
-    nx = formation.layout.size
-    block = agg_block(formation.signal_layout.block)
-    agg0 = ca.DM(initial_aggregate(formation.n, block))
-    nagg = agg0.numel()
-    mem = _Memory(formation, dt, envelope)
-    y = ca.MX.sym("y", nx + 1 + mem.size)                  # [x; k; mem]
-    x, k, m = y[:nx], y[nx], y[nx + 1:]
-    step = _step_function_ext(formation, dt, method, True, expand, envelope)
-    z, sig0 = step(ca.vertcat(x, agg0, k, m))
-    if sample_every > 1:
-        zz = ca.MX.sym("z", step.size1_in(0))
-        inner = ca.Function("step", [zz], [step(zz)[0]], ["z"], ["z_next"])
-        z = inner.fold(sample_every - 1)(z)
-    chunk = ca.Function("chunk", [y], [ca.vertcat(z[:nx], z[nx + nagg:]), ca.densify(sig0), z[nx:nx + nagg]],
-                        ["y"], ["y_next", "signals", "agg"])
-    cache[key] = chunk
-    cache[key + ("signals",)] = ca.Function("signals_at", [y], [ca.densify(step(ca.vertcat(x, agg0, k, m))[1])],
-                                            ["y"], ["signals"])
-    return chunk
-
-
-def _chunk_function(formation, dt: float, sample_every: int, method: str, expand: bool | None = None) -> ca.Function:
-    """One stored interval: ``y = [x; k] -> (y_next, signals at its start, its aggregate)``.
-
-    The first step also returns the signals of its start state (stored as the sample);
-    the remaining ``sample_every - 1`` steps are a ``fold`` of the plain step.
+    The first step also returns the signals of its start state (stored as the sample); the
+    remaining ``sample_every - 1`` steps are a ``fold`` of the same step, its signals dropped
+    (one copy of its code: half the C to compile). With ``signals``: the function
+    ``y -> signals at y`` instead (the last sample's). Both cached on the formation.
     """
     expand = formation.n <= EXPAND_UP_TO if expand is None else bool(expand)
-    key = ("chunk", float(dt), int(sample_every), method, expand)
+    key = ("chunk", float(dt), int(sample_every), method, expand, _envelope_key(envelope))
     cache = formation.__dict__.setdefault("_sim_cache", {})
     if key in cache:
-        return cache[key]
-    nx = formation.layout.size
-    y = ca.MX.sym("y", nx + 1)                          # [x; k]
-    x, k = y[:nx], y[nx]
-    agg0 = ca.DM(initial_aggregate(formation.n))
-    nagg = agg0.numel()
-    step = _step_function(formation, dt, method, with_signals=True, expand=expand)
-    z, sig0 = step(ca.vertcat(x, agg0, k))
+        return cache[key + ("signals",)] if signals else cache[key]
+    mem = _Memory(formation, dt, envelope)
+    agg0 = ca.DM(initial_aggregate(formation.n, agg_block(formation.signal_layout.block)))
+    y = ca.MX.sym("y", mem.y.size)
+    Y = mem.y.split(y)
+    step = _step_function(formation, dt, method, True, expand, envelope)
+    z0 = ca.vertcat(Y["x"], agg0, Y["k"], Y["mem"])
+    z, sig0 = step(z0)
     if sample_every > 1:
-        # the same step function, its signals dropped: one copy of its code (half the C to compile)
         zz = ca.MX.sym("z", step.size1_in(0))
         inner = ca.Function("step", [zz], [step(zz)[0]], ["z"], ["z_next"])
         z = inner.fold(sample_every - 1)(z)
-    chunk = ca.Function("chunk", [y], [ca.vertcat(z[:nx], z[nx + nagg]), ca.densify(sig0), z[nx:nx + nagg]],
+    zs = mem.z
+    chunk = ca.Function("chunk", [y], [ca.vertcat(z[zs.slice("x")], z[zs.span("k", "mem")]), ca.densify(sig0),
+                                       z[zs.slice("agg")]],
                         ["y"], ["y_next", "signals", "agg"])
     cache[key] = chunk
-    return chunk
+    cache[key + ("signals",)] = ca.Function("signals_at", [y], [ca.densify(step(z0)[1])], ["y"], ["signals"])
+    return cache[key + ("signals",)] if signals else chunk
 
 
 def _sim_function(formation, dt, sample_every, n_chunks, method, envelope=None) -> ca.Function:
@@ -626,35 +565,33 @@ def _sim_function(formation, dt, sample_every, n_chunks, method, envelope=None) 
     cache = formation.__dict__.setdefault("_sim_cache", {})
     if key in cache:
         return cache[key]
-    if _extended(formation, envelope):
-        chunk = _chunk_function_ext(formation, dt, sample_every, method, None, envelope)
-    else:
-        chunk = _chunk_function(formation, dt, sample_every, method)
-    sim = chunk.mapaccum("sim", n_chunks)
+    sim = _chunk_function(formation, dt, sample_every, method, None, envelope).mapaccum("sim", n_chunks)
     cache[key] = sim
     return sim
 
 
 def _segments(n_chunks: int, progress) -> int:
-    if progress is None:
-        return 1
-    return next(d for d in range(min(20, n_chunks), 0, -1) if n_chunks % d == 0)
+    """How many calls a run is split into: 1, or with progress the largest divisor of the chunks up to 20."""
+    return 1 if progress is None else next(d for d in range(min(20, n_chunks), 0, -1) if n_chunks % d == 0)
 
 
 def _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, backend="vm", envelope=None):
     loop = None
-    ext = _extended(formation, envelope)
     if backend != "vm":
         loop = native_loop(formation, dt, sample_every, method, required=(backend == "native"), envelope=envelope)
     segs = _segments(n_chunks, progress)
     per = n_chunks // segs
     nx = formation.layout.size
-    mem = _Memory(formation, dt, envelope) if ext else None
-    y = np.concatenate([x0, [0.0]] + ([mem.initial(formation, x0)] if ext else []))
-    flag = nx + 1 + mem.env.start if (ext and envelope is not None) else None
+    mem = _Memory(formation, dt, envelope)
+    y = mem.initial(formation, x0)
+    flag = mem.flag
 
     def left(rows) -> bool:
         return flag is not None and bool(np.any(rows[:, flag] != 0))
+
+    def report(s):
+        if progress is not None:
+            progress((s + 1) / segs, f"{(s + 1) * per * sample_every} / {n_chunks * sample_every} steps")
 
     if loop is not None:
         Y, S, A = (np.empty((n_chunks, k)) for k in loop.sizes)
@@ -663,37 +600,31 @@ def _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, back
             rows = slice(s * per, (s + 1) * per)
             done, _ = loop.run(y, per, [Y[rows], S[rows], A[rows]])
             m += done
-            if progress is not None:
-                progress((s + 1) / segs, f"{(s + 1) * per * sample_every} / {n_chunks * sample_every} steps")
+            report(s)
             y = Y[m - 1] if m else y
             if done < per or left(Y[m - 1:m] if m else Y[:0]):
                 break
         X = np.vstack([x0, Y[:m, :nx]])
-        S, A = S[:m], A[:m]
-        Ys = Y[:m]
+        S, A, Ys = S[:m], A[:m], Y[:m]
         used = "native"
     else:
-        with _VM_LOCK:
+        with VM_LOCK:
             sim = _sim_function(formation, dt, sample_every, per, method, envelope)
-        xs, sigs, aggs, ys = [], [], [], []
+        sigs, aggs, ys = [], [], []
         for s in range(segs):
-            with _VM_LOCK:
-                Y, Sg, Ag = sim(y)
-            Y, Sg, Ag = np.array(Y), np.array(Sg), np.array(Ag)
-            xs.append(np.column_stack([y[:nx], Y[:nx, :-1]]))
-            ys.append(Y)
+            with VM_LOCK:
+                Yk, Sg, Ag = (np.array(v) for v in sim(y))
+            ys.append(Yk)
             sigs.append(Sg)
             aggs.append(Ag)
-            y = Y[:, -1]
-            if progress is not None:
-                progress((s + 1) / segs, f"{(s + 1) * per * sample_every} / {n_chunks * sample_every} steps")
-            if not np.all(np.isfinite(y)) or left(Y.T[-1:]):
+            y = Yk[:, -1]
+            report(s)
+            if not np.all(np.isfinite(y)) or left(Yk.T[-1:]):
                 break
-        X = np.concatenate(xs, axis=1).T
-        X = np.vstack([X, y[:nx]])
+        Ys = np.concatenate(ys, axis=1).T
+        X = np.vstack([x0, Ys[:, :nx]])
         S = np.concatenate(sigs, axis=1).T
         A = np.concatenate(aggs, axis=1).T
-        Ys = np.concatenate(ys, axis=1).T
         m = A.shape[0]                               # chunks actually run
         used = "vm"
     stop = None
@@ -703,10 +634,10 @@ def _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, back
             c = int(hit[0])
             rec = Ys[c, flag:flag + 4]
             stop = {"chunk": c, "time": float(rec[1]), "index": int(rec[2]), "value": float(rec[3])}
-    with _VM_LOCK:
-        if ext:
+    with VM_LOCK:
+        if mem.size:
             y_last = np.concatenate([X[-1], [m * sample_every], Ys[m - 1, nx + 1:] if m else y[nx + 1:]])
-            sig_fn = _signals_function(formation, dt, sample_every, method, envelope)
+            sig_fn = _chunk_function(formation, dt, sample_every, method, None, envelope, signals=True)
             sig_T = np.array(sig_fn(y_last)).ravel()
         else:
             sig_T = np.array(formation.rhs(X[-1], m * sample_every * dt)[1]).ravel()
@@ -716,25 +647,13 @@ def _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, back
             "envelope_stop": stop}
 
 
-def _signals_function(formation, dt, sample_every, method, envelope) -> ca.Function:
-    """``y = [x; k; mem] -> signals`` of the extended chunk (the last sample's signals)."""
-    _chunk_function_ext(formation, dt, sample_every, method, None, envelope)
-    expand = formation.n <= EXPAND_UP_TO
-    return formation._sim_cache[("chunk_ext", float(dt), int(sample_every), method, expand,
-                                 _envelope_key(envelope), "signals")]
-
-
 # ---------------------------------------------------------------------- backends
 #: Evaluation backends of the fixed-step methods.
-BACKENDS = {
-    "auto": "compiled when a C compiler is available, else CasADi's virtual machine (default)",
-    "native": "the chunk function generated to C, compiled with gcc -O3, cached on disk (symform.native)",
-    "vm": "CasADi's virtual machine",
-}
+BACKENDS = options.BACKENDS
 
 # CasADi's symbolic layer is not thread-safe: every build and every VM evaluation done for
 # a simulation holds this lock. Compiled runs (a ctypes call that releases the GIL) do not.
-_VM_LOCK = threading.RLock()
+VM_LOCK = threading.RLock()
 _WARNED: set = set()
 
 
@@ -749,17 +668,16 @@ def resolve_backend(backend: str | None) -> str:
         where = "SYMFORM_BACKEND"
     else:
         where = "backend"
-    if backend not in BACKENDS:
-        raise ParameterError(f"{where}: expected one of {', '.join(map(repr, BACKENDS))}, received {backend!r}")
+    p = ProblemList("backend")
+    BACKENDS.check(backend, p, where)
+    if p:
+        raise ParameterError(p.items[0])
     return backend
 
 
 def native_chunk(formation, dt: float, sample_every: int, method: str, envelope=None) -> ca.Function:
     """The chunk function the compiled path compiles (flat up to :data:`NATIVE_EXPAND_UP_TO` drones)."""
-    expand = formation.n <= NATIVE_EXPAND_UP_TO
-    if _extended(formation, envelope):
-        return _chunk_function_ext(formation, dt, sample_every, method, expand, envelope)
-    return _chunk_function(formation, dt, sample_every, method, expand=expand)
+    return _chunk_function(formation, dt, sample_every, method, formation.n <= NATIVE_EXPAND_UP_TO, envelope)
 
 
 def native_loop(formation, dt: float, sample_every: int, method: str, *, required: bool = False,
@@ -772,13 +690,12 @@ def native_loop(formation, dt: float, sample_every: int, method: str, *, require
     With an ``envelope`` the loop also stops after the chunk in which the state left it.
     """
     key = ("native", float(dt), int(sample_every), method, _envelope_key(envelope))
-    with _VM_LOCK:
+    with VM_LOCK:
         cache = formation.__dict__.setdefault("_sim_cache", {})
         if key in cache:
             return cache[key]
-        stop = -1
-        if envelope is not None:
-            stop = formation.layout.size + 1 + _Memory(formation, dt, envelope).env.start
+        flag = _Memory(formation, dt, envelope).flag
+        stop = -1 if flag is None else flag
         try:
             loop = native.compile_loop(native_chunk(formation, dt, sample_every, method, envelope), stop=stop)
         except native.NativeUnavailable as exc:
@@ -821,14 +738,6 @@ def _run_cvodes(formation, x0, dt, horizon, sample_every, n_chunks):
             "steps": np.ones(n_chunks, dtype=int)}
 
 
-def _entry_name(formation, flat: int) -> tuple[int, str]:
-    """Drone (1-based) and signal of a flat state index, e.g. ``(2, "omega.roll")``."""
-    size = formation.layout.block.size
-    drone, k = divmod(int(flat), size)
-    label = formation.law.state.labels()[k]
-    return drone + 1, label
-
-
 def _check_finite(result, formation) -> None:
     bad_rows = np.nonzero(~np.all(np.isfinite(result.x), axis=1))[0]
     if len(bad_rows) == 0:
@@ -837,7 +746,8 @@ def _check_finite(result, formation) -> None:
     labels = formation.layout.labels()
     where = np.nonzero(~np.isfinite(result.x[r]))[0]
     bad = [labels[k] for k in where[:5]]
-    drone, signal = _entry_name(formation, where[0])
+    drone, name, axis = formation.layout.locate(where[0])
+    signal = f"{name}.{axis}" if axis else name
     t_bad = result.time[r]
     t_ok = result.time[r - 1] if r > 0 else None
     raise IntegrationError(
@@ -850,10 +760,8 @@ def _check_finite(result, formation) -> None:
 
 def _check_envelope_x0(formation, x0: np.ndarray, envelope) -> None:
     for name, bound, unit in (("theta", envelope.theta, "rad"), ("omega", envelope.omega, "rad/s")):
-        if bound is None:
-            continue
         v = formation.layout.get(x0, name)                # (N, 3)
-        out = np.argwhere(np.abs(v) > bound)
+        out = np.argwhere(np.abs(v) > bound) if bound is not None else ()
         if len(out):
             i, a = out[0]
             raise ParameterError(f"x0: expected an initial state inside the envelope |{name}| <= {bound:g} {unit}, "
@@ -873,190 +781,19 @@ def _check_stop(result, formation, stop, envelope) -> None:
                 if len(out):
                     i, a = out[0]
                     stop = {"chunk": r - 1, "time": float(result.time[r]), "value": float(v[i, a]),
-                            "index": 6 * int(i) + (0 if name == "theta" else 3) + int(a)}
+                            "index": FormationLayout(ENVELOPE_BLOCK, result.n).index(int(i) + 1, name, int(a))}
                     break
             if stop is not None:
                 break
     if stop is not None and (len(bad_rows) == 0 or stop["time"] < result.time[bad_rows[0]]):
-        drone, rest = divmod(stop["index"], 6)
-        name, unit, bound = (("theta", "rad", envelope.theta) if rest < 3 else ("omega", "rad/s", envelope.omega))
-        axis = AXES[rest % 3]
+        drone, name, axis = FormationLayout(ENVELOPE_BLOCK, formation.n).locate(stop["index"])
+        unit, bound = ENVELOPE_BLOCK.field(name).unit, getattr(envelope, name)
         keep = stop["chunk"] + 2                         # samples 0 .. the end of the chunk where it left
         if len(bad_rows):
             keep = min(keep, int(bad_rows[0]))           # never a non-finite sample in what is kept
         t_keep = float(result.time[min(keep, len(result.time)) - 1])
         raise IntegrationError(
-            f"the state left the envelope at t = {stop['time']:.6g} s: drone {drone + 1}, signal {name}.{axis} = "
+            f"the state left the envelope at t = {stop['time']:.6g} s: drone {drone}, signal {name}.{axis} = "
             f"{stop['value']:.6g} {unit} (envelope |{name}| <= {bound:g} {unit}). The run stopped; exc.result "
             f"holds the samples up to t = {t_keep:.6g} s.", result=result.truncated(keep))
     _check_finite(result, formation)
-
-
-# ---------------------------------------------------------------------- the result
-@dataclass(frozen=True, eq=False)
-class SimulationResult:
-    """Decimated trace and per-interval aggregates of one run (the *result*).
-
-    Attributes
-    ----------
-    time : ndarray, shape (n_s,)
-        Sample times (s): the start of every stored interval, and the horizon.
-    x : ndarray, shape (n_s, n_x)
-        Flat states at the sample times (layout :attr:`layout`).
-    signals : ndarray, shape (n_s, n_sig)
-        Output signals at the sample times (layout :attr:`signal_layout`).
-    aggregates : ndarray, shape (n_s - 1, 9 N)
-        Per-interval accumulations of :data:`symform.metrics.AGG_BLOCK`.
-    steps_per_chunk : ndarray, shape (n_s - 1,)
-        Integration steps aggregated in each interval.
-    meta : dict
-        Method, dt, horizon, protocol, law options, wall time, versions, scenario.
-    """
-
-    time: np.ndarray
-    x: np.ndarray
-    signals: np.ndarray
-    aggregates: np.ndarray
-    steps_per_chunk: np.ndarray
-    layout: FormationLayout
-    signal_layout: FormationLayout
-    meta: dict
-
-    # -------------------------------------------------------------- queries
-    @property
-    def n(self) -> int:
-        return self.layout.n
-
-    @property
-    def protocol(self) -> str:
-        return self.meta.get("protocol", "")
-
-    @property
-    def dt(self) -> float:
-        return float(self.meta["dt"])
-
-    @property
-    def horizon(self) -> float:
-        return float(self.meta["horizon"])
-
-    @property
-    def chunk_edges(self) -> np.ndarray:
-        return self.time
-
-    @property
-    def agg_layout(self) -> FormationLayout:
-        return FormationLayout(agg_block(self.signal_layout.block), self.n)
-
-    def state(self, name: str) -> np.ndarray:
-        """State field of every drone, shape (n_s, N, size)."""
-        return self.layout.get(self.x, name)
-
-    def signal(self, name: str) -> np.ndarray:
-        """Signal of every drone, shape (n_s, N, size), or a shared signal, shape (n_s, size)."""
-        return self.signal_layout.get(self.signals, name)
-
-    def aggregate(self, name: str) -> np.ndarray:
-        """Per-interval aggregate, shape (n_s - 1, N, size)."""
-        return self.agg_layout.get(self.aggregates, name)
-
-    def __getitem__(self, label: str) -> np.ndarray:
-        """One scalar series by label, e.g. ``'theta[2].roll'`` (state) or ``'u_cmd[1].yaw'`` (signal)."""
-        try:
-            return self.x[:, self.layout.label_index(label)]
-        except KeyError:
-            return self.signals[:, self.signal_layout.label_index(label)]
-
-    def truncated(self, n_samples: int) -> "SimulationResult":
-        """The first ``n_samples`` samples (for saving what a failed run computed)."""
-        n_samples = max(int(n_samples), 1)
-        return SimulationResult(self.time[:n_samples], self.x[:n_samples], self.signals[:n_samples],
-                                self.aggregates[:n_samples - 1], self.steps_per_chunk[:n_samples - 1],
-                                self.layout, self.signal_layout, dict(self.meta, truncated=True))
-
-    # -------------------------------------------------------------- files
-    def save(self, path: str | Path) -> tuple[Path, Path]:
-        """Write ``path.npz`` (arrays) and ``path.json`` (metadata and layouts), each atomically.
-
-        Each file is written to a temporary name and renamed into place
-        (:func:`symform.fileio.atomic_write`), the JSON last; the JSON records the SHA-256 of
-        the npz, so :meth:`load` detects a pair from two different saves (one interrupted
-        between the two renames).
-        """
-        import hashlib
-        import io
-
-        from .fileio import write_bytes, write_text
-
-        npz, js = _paths(path)
-        npz.parent.mkdir(parents=True, exist_ok=True)
-        buf = io.BytesIO()
-        np.savez_compressed(buf, time=self.time, x=self.x, signals=self.signals,
-                            aggregates=self.aggregates, steps_per_chunk=self.steps_per_chunk)
-        data = buf.getvalue()
-        write_bytes(npz, data)
-        doc = {"format": "symform-result", "version": 1, "meta": self.meta,
-               "layout": self.layout.to_dict(), "signal_layout": self.signal_layout.to_dict(),
-               "arrays": {"time": "s", "x": self.layout.labels(), "signals": self.signal_layout.labels()},
-               "npz_sha256": hashlib.sha256(data).hexdigest()}
-        write_text(js, json.dumps(doc, indent=1, default=_json_default))
-        return npz, js
-
-    @classmethod
-    def load(cls, path: str | Path) -> "SimulationResult":
-        """Read a result written by :meth:`save`."""
-        npz, js = _paths(path)
-        path = npz.with_name(npz.name[:-4])
-        for p in (npz, js):
-            if not p.exists():
-                raise ResultFileError(f"cannot load result {path}: expected {npz.name} and {js.name}, "
-                                      f"{p.name} is missing")
-        try:
-            doc = json.loads(js.read_text())
-        except json.JSONDecodeError as exc:
-            raise ResultFileError(f"{js}: expected JSON written by symform, received invalid JSON ({exc})") from None
-        if doc.get("format") != "symform-result":
-            raise ResultFileError(f"{js}: expected format 'symform-result', received {doc.get('format')!r}")
-        if "npz_sha256" in doc:
-            import hashlib
-
-            digest = hashlib.sha256(npz.read_bytes()).hexdigest()
-            if digest != doc["npz_sha256"]:
-                raise ResultFileError(f"cannot load result {path}: expected {npz.name} with SHA-256 "
-                                      f"{doc['npz_sha256'][:16]}… as recorded in {js.name}, received one with "
-                                      f"{digest[:16]}… (the two files come from different saves)")
-        with np.load(npz, allow_pickle=False) as d:
-            arrays = {k: d[k] for k in ("time", "x", "signals", "aggregates", "steps_per_chunk")}
-        return cls(layout=FormationLayout.from_dict(doc["layout"]),
-                   signal_layout=FormationLayout.from_dict(doc["signal_layout"]), meta=doc["meta"], **arrays)
-
-    def to_csv(self, path: str | Path, what: str = "all") -> Path:
-        """Write a CSV with a ``time`` column and one column per label (``what``: states, signals, all)."""
-        if what not in ("states", "signals", "all"):
-            raise ParameterError(f"what: expected 'states', 'signals' or 'all', received {what!r}")
-        cols, labels = [self.time[:, None]], ["time"]
-        if what in ("states", "all"):
-            cols.append(self.x)
-            labels += self.layout.labels()
-        if what in ("signals", "all"):
-            cols.append(self.signals)
-            labels += ["sig:" + s if what == "all" and s in labels else s for s in self.signal_layout.labels()]
-        from .fileio import atomic_write
-
-        table = np.hstack(cols)
-        return atomic_write(Path(path), lambda fh: np.savetxt(fh, table, delimiter=",", header=",".join(labels),
-                                                              comments="", fmt="%.17g"))
-
-
-def _paths(path) -> tuple[Path, Path]:
-    """``run`` or ``run.npz`` or ``run.json`` -> (``run.npz``, ``run.json``); dots elsewhere in the name are kept."""
-    path = Path(path)
-    stem = path.name[:-4] if path.name.endswith(".npz") else path.name[:-5] if path.name.endswith(".json") else path.name
-    return path.with_name(stem + ".npz"), path.with_name(stem + ".json")
-
-
-def _json_default(o):
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"cannot store {type(o).__name__} in result metadata")
