@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import SymformError
+from ..fileio import write_text
 from .cgen import CodegenError, GeneratedFolder, _ctypes_types
 from .discrete import ControllerInput, ControllerState, Message, StepOutput
 
@@ -135,8 +136,8 @@ def build_image(folder: GeneratedFolder, core: str, build_dir: str | Path, opt: 
     build = Path(build_dir)
     build.mkdir(parents=True, exist_ok=True)
     p = folder.spec.prefix
-    (build / "harness.c").write_text(_HARNESS.replace("@P@", p))
-    (build / "image.ld").write_text(_LINKER)
+    write_text(build / "harness.c", _HARNESS.replace("@P@", p))
+    write_text(build / "image.ld", _LINKER)
     from .cgen import compile_flags
 
     flags = [f for f in compile_flags(folder.spec.precision) if not f.startswith("-O")] + [opt] + list(c.flags) \

@@ -23,6 +23,7 @@ from pathlib import Path
 from xml.sax.saxutils import escape
 
 from ..errors import SymformError
+from ..fileio import write_text
 from .cgen import CodegenError, GeneratedFolder, compiler
 
 __all__ = ["Variable", "variables", "write_fmu"]
@@ -361,10 +362,10 @@ def write_fmu(folder: GeneratedFolder, path: str | Path | None = None, *, cc: st
         shutil.rmtree(work)
     (work / "sources").mkdir(parents=True)
     (work / "binaries" / "linux64").mkdir(parents=True)
-    (work / "sources" / "fmu.c").write_text(c)
+    write_text(work / "sources" / "fmu.c", c)
     for name in (f"{p}.h", f"{p}.c", f"{p}_kernel.h", f"{p}_kernel.c"):
         shutil.copy(folder.path / name, work / "sources" / name)
-    (work / "modelDescription.xml").write_text(_model_description(folder, ident, vs))
+    write_text(work / "modelDescription.xml", _model_description(folder, ident, vs))
     src = work / "sources"
     cmd = [cc, "-std=c99", "-O2", "-ffp-contract=off", "-fno-math-errno", "-Wall", "-Wextra", "-Werror", "-fPIC",
            "-shared", "-fvisibility=hidden", "-I", str(src), "-o", str(work / "binaries" / "linux64" / f"{ident}.so"),
