@@ -7,13 +7,10 @@ reference's outputs. :func:`compile_library` builds it with the strict flags and
 :class:`CController` loads the result through ctypes with the same interface as
 :class:`~symform.codegen.discrete.DiscreteController`.
 
-Post-processing of CasADi's C (each step is checked by a strict compile in the tests):
-
-* every parameter of every function is marked used (``(void)p;``), so ``-Wextra -Werror``
-  accepts the generated helpers;
-* single precision: CasADi's ``casadi_real=float`` keeps double literals and ``sin``-style
-  calls (CasADi 3.8); literals get an ``f`` suffix and math calls their ``f`` variants, and the
-  float build adds ``-Wdouble-promotion -Wfloat-conversion`` so any double left is an error.
+The kernel's C is written by :mod:`symform.codegen.emit` from the CasADi instruction list (no
+CasADi helper or metadata function, no real-valued flag tested as a boolean, literals and
+math calls in the build's precision); the float build adds ``-Wdouble-promotion
+-Wfloat-conversion`` so any double left is an error.
 
 Everything written is a function of the :class:`~symform.codegen.discrete.ControllerSpec`
 and the recording alone (no time stamps, no paths): regenerating gives the same bytes.
@@ -26,7 +23,7 @@ import os
 import re
 import shutil
 import subprocess
-import tempfile
+import textwrap
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -36,36 +33,36 @@ import numpy as np
 
 from .. import __version__
 from ..errors import ParameterError, SymformError
-from . import templates
+from . import emit, errorbound, targets, templates
 from .discrete import (FAULTS, MESSAGE, ControllerInput, ControllerSpec, ControllerState, DiscreteController,
                        Message, Slot, StepOutput)
 
 __all__ = ["STRICT_FLAGS", "OPT_FLAGS", "FLOAT_FLAGS", "FILES", "GeneratedFolder", "CodegenError",
            "generate", "compiler", "compile_flags", "compile_library", "CController", "write_recording",
-           "read_outputs", "struct_sizes", "memory_report", "MemoryReport"]
+           "read_outputs", "struct_sizes", "TOLERANCE_NOTE", "memory_report", "MemoryReport"]
 
 #: The strict warning set every generated file must pass (tests compile with it).
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
-#: Optimisation flags of the Makefile and the tests (never -ffast-math).
-OPT_FLAGS = ("-O2", "-ffp-contract=off")
+#: Optimisation flags of the Makefile and the tests (never -ffast-math). -fno-math-errno lets
+#: sqrtf be the FPU's square root instead of a libm call that sets errno (results unchanged).
+OPT_FLAGS = ("-O2", "-ffp-contract=off", "-fno-math-errno")
 #: Added in single precision: any implicit double left in the code is an error.
 FLOAT_FLAGS = ("-Wdouble-promotion", "-Wfloat-conversion")
 
-#: Tolerances of ``make check`` (replay of the recorded inputs against the Python reference).
-#: Double: the same operations in the same order (no contraction) -- round-off of a few ulps
-#: of the largest intermediate (|K E| terms up to ~1e2 against torques of ~1e-2 N m).
-#: Float: the state is integrated in binary32 along the replay; see tests/test_codegen.py.
-CHECK_TOL = {"double": (1e-9, 1e-12), "float": (2e-3, 2e-6)}
+#: How the per-value tolerance of ``make check`` is derived (written into the README).
+TOLERANCE_NOTE = (
+    "`example_tolerance.txt` holds one tolerance per value of `example_output.txt`, derived by "
+    "symform from an error analysis of this build, not chosen: the replay is emulated "
+    "instruction by instruction in the build's precision (every input, constant and result "
+    "rounded to {fmt}, in the order of `{p}_kernel.c`, the state carried as `main.c` does) over "
+    "an ensemble of {ens} libm variants (each libm result moved by up to one ulp: a target's libm "
+    "need not be the host's); the tolerance is {kappa:g} x the largest deviation of the ensemble "
+    "from the double-precision reference, plus one rounding of the value (u = {u}). Tick and fault "
+    "bits are compared exactly. The emulation shares no code with the C under test.")
 
 FILES = ("{p}.h", "{p}.c", "{p}_kernel.h", "{p}_kernel.c", "main.c", "Makefile", "README.md",
-         "controller.json", "example_input.txt", "example_output.txt")
+         "controller.json", "example_input.txt", "example_output.txt", "example_tolerance.txt")
 
-_MATH = ("sin", "cos", "tan", "asin", "acos", "atan", "atan2", "sinh", "cosh", "tanh", "asinh", "acosh",
-         "atanh", "exp", "expm1", "log", "log10", "log1p", "sqrt", "cbrt", "pow", "fabs", "fmin", "fmax",
-         "floor", "ceil", "fmod", "erf", "copysign", "hypot", "round", "trunc")
-_MATH_RE = re.compile(r"(?<![\w.])(" + "|".join(_MATH) + r")\s*\(")
-_FLOAT_LIT_RE = re.compile(r"(?<![\w.])((?:\d+\.\d*|\.\d+)(?:[eE][+-]?\d+)?|\d+[eE][+-]?\d+)(?![\w.])")
-_FUNC_DEF_RE = re.compile(r"^(?!\s)(?!(?:if|for|while|switch|return)\b)[A-Za-z_][\w \*]*?\b(\w+)\(([^()]*)\)\s*\{\s*$")
 
 
 class CodegenError(SymformError, RuntimeError):
@@ -123,72 +120,18 @@ def render(template: str, values: dict) -> str:
     return out
 
 
-# ---------------------------------------------------------------------- post-processing
-def _mark_parameters_used(code: str) -> str:
-    """Insert ``(void)name;`` after every function header line (``-Wunused-parameter``)."""
-    out = []
-    for line in code.splitlines():
-        out.append(line)
-        m = _FUNC_DEF_RE.match(line)
-        if not m:
-            continue
-        params = [p.strip() for p in m.group(2).split(",") if p.strip() and p.strip() != "void"]
-        names = [re.findall(r"(\w+)\s*(?:\[[^\]]*\])?$", p)[0] for p in params]
-        if names:
-            out.append("  " + " ".join(f"(void){n};" for n in names))
-    return "\n".join(out) + "\n"
-
-
-def _to_single_precision(code: str) -> str:
-    """Float literals and math calls to their single-precision forms, outside comments and
-    preprocessor lines."""
-    out = []
-    in_comment = False
-    for line in code.splitlines():
-        stripped = line.lstrip()
-        if in_comment or stripped.startswith(("/*", "*", "//", "#")):
-            in_comment = (in_comment or stripped.startswith("/*")) and "*/" not in line
-            # a preprocessor line may still hold a call (e.g. '#define x fabs(y)'): none in CasADi's output
-            out.append(line)
-            continue
-        line = _MATH_RE.sub(lambda m: m.group(1) + "f(", line)
-        line = _FLOAT_LIT_RE.sub(lambda m: m.group(1) + "f", line)
-        out.append(line)
-    return "\n".join(out) + "\n"
-
-
-_BANNER = ("/* {name} -- generated by symform {version} (CasADi {casadi}) from the law's symbolic\n"
-           " * expressions; do not edit. Post-processed: parameters marked used{single}. */\n")
+_BANNER = ("/* {name} -- generated by symform {version} from the instruction list of the law's CasADi\n"
+           " * {casadi} expressions (symform.codegen.emit); do not edit{single}. */\n")
 
 
 def _kernel_sources(ctrl: DiscreteController) -> tuple[str, str, dict]:
-    """The kernel's C source and header (post-processed) and its work sizes."""
+    """The kernel's C source and header (:mod:`symform.codegen.emit`) and its work sizes."""
     spec = ctrl.spec
     name = f"{spec.prefix}_kernel"
-    opts = {"casadi_real": "float" if spec.precision == "float" else "double", "casadi_int": "int",
-            "with_header": True, "with_export": False, "verbose": False}
-    cg = ca.CodeGenerator(name, opts)
-    cg.add(ctrl.kernel)
-    cg.add(ctrl.idle)
-    with tempfile.TemporaryDirectory() as tmp:
-        cg.generate(tmp + os.sep)
-        c_code = Path(tmp, name + ".c").read_text()
-        h_code = Path(tmp, name + ".h").read_text()
-    c_code = _mark_parameters_used(c_code)
-    if spec.precision == "float":
-        c_code = _to_single_precision(c_code)
-    single = "; literals and math calls in single precision" if spec.precision == "float" else ""
-    c_code = _BANNER.format(name=name + ".c", version=__version__, casadi=ca.__version__, single=single) + c_code
-    h_code = _BANNER.format(name=name + ".h", version=__version__, casadi=ca.__version__, single="") + h_code
-    work = {}
-    for fn in (ctrl.kernel.name(), ctrl.idle.name()):
-        sizes = {}
-        for key in ("ARG", "RES", "IW", "W"):
-            m = re.search(rf"#define {fn}_SZ_{key} (\d+)", h_code)
-            if not m:  # pragma: no cover - CasADi always writes these macros with with_header
-                raise CodegenError(f"the generated header has no {fn}_SZ_{key} macro")
-            sizes["sz_" + key.lower()] = int(m.group(1))
-        work[fn] = sizes
+    progs = [emit.rewrite(emit.program(f), spec.precision) for f in (ctrl.kernel, ctrl.idle)]
+    single = ("; single precision: x / c as x * (1/c), cube roots by cbrtf" if spec.precision == "float" else "")
+    banner = _BANNER.format(name="{name}", version=__version__, casadi=ca.__version__, single=single)
+    c_code, h_code, work = emit.kernel_sources(progs, name, spec.precision, banner)
     work[ctrl.kernel.name()]["python_sz_w"] = int(ctrl.kernel.sz_w())
     return c_code, h_code, work
 
@@ -216,7 +159,8 @@ def _fmt_rows(rows) -> str:
 
 
 def write_recording(ctrl: DiscreteController, inputs: Sequence[ControllerInput], folder: Path) -> tuple[Path, Path]:
-    """Write ``example_input.txt`` and the Python reference's ``example_output.txt``.
+    """Write ``example_input.txt``, the Python reference's ``example_output.txt`` and the
+    derived per-value ``example_tolerance.txt`` (:func:`symform.codegen.errorbound.replay_tolerance`).
 
     The reference starts from :meth:`DiscreteController.initial_state` and carries its state
     along the rows, as ``main.c`` does.
@@ -236,9 +180,13 @@ def write_recording(ctrl: DiscreteController, inputs: Sequence[ControllerInput],
         rows_out.append(_output_row(out))
     from ..fileio import write_text
 
+    tol = errorbound.replay_tolerance(ctrl, inputs) if inputs else np.zeros((0, 17))
+    head_tol = ("# tolerance of each value of example_output.txt (same layout), derived by an error "
+                f"analysis of the {ctrl.spec.precision} build: see README.md\n")
     pin, pout = folder / "example_input.txt", folder / "example_output.txt"
     write_text(pin, head_in + _fmt_rows(rows_in))         # atomic: never a half-written recording
     write_text(pout, head_out + _fmt_rows(rows_out))
+    write_text(folder / "example_tolerance.txt", head_tol + _fmt_rows(tol))
     return pin, pout
 
 
@@ -246,22 +194,6 @@ def read_outputs(text: str) -> np.ndarray:
     """Rows of an output file (``example_output.txt`` or ``main.c``'s output), shape (steps, 17)."""
     rows = [[float(v) for v in line.split()] for line in text.splitlines() if line.strip() and not line.startswith("#")]
     return np.array(rows, dtype=float).reshape(len(rows), -1)
-
-
-def _default_recording(spec: ControllerSpec, steps: int = 100) -> list:
-    """Inputs of one drone of the paper formation under the spec's options (Python SIL)."""
-    from .. import scenario
-    from . import sil
-
-    sc = scenario.paper()
-    indeg = np.count_nonzero(sc.topology.adjacency > 0, axis=1)
-    fits = [i for i in range(sc.n) if indeg[i] <= spec.max_in_degree]
-    drone = max(fits, key=lambda i: (indeg[i], i)) + 1
-    protocol = spec.law.name if spec.law.name in {c.name for c in sc.protocols} else "SIDO"
-    run = sil.run(sc, protocol, horizon=steps * spec.period, backend="python", record=drone,
-                  spec_changes={"period": spec.period, "discretisation": spec.discretisation,
-                                "neighbour_delay": spec.neighbour_delay, "dt_max": spec.dt_max})
-    return list(run.recording)
 
 
 # ---------------------------------------------------------------------- the folder
@@ -274,10 +206,9 @@ def generate(spec: ControllerSpec, out: str | Path, *, recording: Sequence[Contr
     spec : ControllerSpec
     out : path
         Folder to write (created; existing files of the same names are replaced).
-    recording : sequence of ControllerInput, optional
-        Inputs for ``example_input.txt``; default: 100 steps of one drone of the paper
-        formation in a Python software-in-the-loop run (the drone with the most in-neighbours
-        that fit the slots).
+    recording : sequence of ControllerInput
+        Inputs for ``example_input.txt`` (e.g. :func:`symform.codegen.sil.default_recording`:
+        100 steps of one drone of the paper formation in a Python software-in-the-loop run).
     controller : DiscreteController, optional
         The already built controller of ``spec`` (saves rebuilding it).
 
@@ -287,6 +218,9 @@ def generate(spec: ControllerSpec, out: str | Path, *, recording: Sequence[Contr
     """
     if not isinstance(spec, ControllerSpec):
         raise ParameterError(f"spec: expected a ControllerSpec, received {type(spec).__name__}")
+    if recording is None or isinstance(recording, (str, bytes)):
+        raise ParameterError("recording: expected a sequence of ControllerInput (e.g. "
+                             f"symform.codegen.sil.default_recording(spec)), received {recording!r}")
     ctrl = controller if controller is not None else DiscreteController(spec)
     if ctrl.spec != spec:
         raise ParameterError("controller: expected the DiscreteController of this spec, received one of another spec")
@@ -311,8 +245,7 @@ def generate(spec: ControllerSpec, out: str | Path, *, recording: Sequence[Contr
 
     for name, text in files.items():
         write_text(folder / name, text)                   # atomic: never a half-written source file
-    inputs = list(recording) if recording is not None else _default_recording(spec)
-    write_recording(ctrl, inputs, folder)
+    write_recording(ctrl, list(recording), folder)
     paths = tuple(folder / f.format(p=p) for f in FILES)
     return GeneratedFolder(folder, spec, paths, work)
 
@@ -330,8 +263,14 @@ def _values(ctrl: DiscreteController, work: dict) -> dict:
     faults = [f"#define {up}_FAULT_{k} {v}u   /* {doc} */" for k, (v, doc) in FAULTS.items()]
     cfg = spec.law
     fmt3 = lambda v: ", ".join(f"{x:g}" for x in v)  # noqa: E731
-    rtol, atol = CHECK_TOL[prec]
     flags = " ".join(STRICT_FLAGS + OPT_FLAGS + (FLOAT_FLAGS if single else ()))
+    tgt = targets.target(spec.target)
+    cross = tgt.name != "host"
+    cost = (f"binary32 (the default of this target). {tgt.double_cost[0].upper()}{tgt.double_cost[1:]}."
+            if single else f"binary64. On this target {tgt.double_cost}.")
+    if not single and tgt.precision == "float":
+        cost += " Regenerate with --precision float for flight."
+    cost = "\n * ".join(textwrap.wrap(cost, 86))
     sizes = struct_sizes(ctrl)
     table = "| bit | name | meaning |\n|---|---|---|\n" + "\n".join(
         f"| {v} | `{up}_FAULT_{k}` | {doc} |" for k, (v, doc) in FAULTS.items())
@@ -360,11 +299,19 @@ def _values(ctrl: DiscreteController, work: dict) -> dict:
         "SAFE": ", ".join(lit(v) for v in spec.safe_torque),
         "LOWER_TXT": fmt3(spec.drone.u_lower), "UPPER_TXT": fmt3(spec.drone.u_upper),
         "SAFE_TXT": fmt3(spec.safe_torque),
-        "FABS": "fabsf" if single else "fabs", "REAL_MAX": "FLT_MAX" if single else "DBL_MAX",
+        "UINT": "uint32_t" if single else "uint64_t",
+        "EXP_MASK": "0x7f800000u" if single else "0x7ff0000000000000u",
         "ZERO": lit(0.0), "ONE": lit(1.0),
         "SYMFORM_VERSION": __version__, "CASADI_VERSION": ca.__version__,
         "PROTOCOL": cfg.name, "LAW": cfg.describe(), "PRECISION": prec,
-        "CFLAGS": flags, "CHECK_RTOL": f"{rtol:g}", "CHECK_ATOL": f"{atol:g}",
+        "CFLAGS": flags, "TARGET": tgt.name, "TARGET_DESC": tgt.description, "TARGET_FPU": tgt.fpu,
+        "PRECISION_COST": cost, "CC_DEFAULT": tgt.cc, "HOSTCC": "cc" if cross else "$(CC)",
+        "SIZE": "arm-none-eabi-size" if cross else "size",
+        "ARCH": " ".join(tgt.arch_flags + (("-ffunction-sections", "-fdata-sections") if cross else ())),
+        "ALL_EXTRA": "" if cross else "example",
+        "TOLERANCE_NOTE": TOLERANCE_NOTE.format(p=p, fmt="binary32" if single else "binary64",
+                                                ens=errorbound.ENSEMBLE, kappa=errorbound.KAPPA,
+                                                u="2^-24" if single else "2^-53"),
         "DISCRETISATION": f"auxiliary system {disc.aux}, differentiator {disc.differentiator}"
                           + (f" ({disc.newton_iterations} Newton iterations)" if disc.differentiator == "implicit" else "")
                           + "; Z_Omega, D^, eta forward Euler",
