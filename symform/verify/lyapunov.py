@@ -185,11 +185,15 @@ def derive(cfg: LawConfig) -> Derivation:
                       [ca.vec(A), ca.vec(B), resid, vdot_z, V_z, ca.vec(Pz)])
     Af, Bf, Rf, Vf, V0, Pf = function_to_sympy(fun, [zsym, wsym, psym, rsym])
     nz, nw = len(zsym), len(wsym)
-    Am = sp.Matrix(nz, nz, lambda i, j: _simplify(Af[i + j * nz]))
-    Bm = sp.Matrix(nz, nw, lambda i, j: _simplify(Bf[i + j * nz]))
-    identity = all(_simplify(r) == 0 for r in Rf)
+    # a numerical counterexample first: a residual of order one at a random point settles "not
+    # affine" at once (SymPy's simplification of e.g. sin terms can take minutes to say the same)
+    counter = _residual_counterexample(fun, nz, nw, len(psym), len(rsym))
+    simp = (lambda x: x) if counter else _simplify
+    Am = sp.Matrix(nz, nz, lambda i, j: simp(Af[i + j * nz]))
+    Bm = sp.Matrix(nz, nw, lambda i, j: simp(Bf[i + j * nz]))
+    identity = not counter and all(_simplify(r) == 0 for r in Rf)
     free = not (set().union(*[x.free_symbols for x in list(Am) + list(Bm)]) & (set(zsym) | set(wsym) | set(rsym)))
-    vdot = _simplify(Vf[0])
+    vdot = simp(Vf[0])
     Pm = sp.Matrix(nz, nz, lambda i, j: _simplify(Pf[i + j * nz]))
     zz = sp.Matrix(zsym)
     if set().union(*[x.free_symbols for x in Pm]) & (set(zsym) | set(wsym) | set(rsym)) \
@@ -197,12 +201,33 @@ def derive(cfg: LawConfig) -> Derivation:
         why.append("the candidate V is not a quadratic form 1/2 z^T P z with a constant P in the error coordinates "
                    f"({', '.join(nm for nm, _ in zs)})")
         Pm = None
-    if not identity:
+    if counter:
+        why.append("the error dynamics are not affine in (z, w): z' - A z - B w = "
+                   f"{counter:.3g} at a random point (not round-off)")
+    elif not identity:
         why.append("the error dynamics are not affine in (z, w): z' - A z - B w does not simplify to 0")
     elif not free:
         why.append("A or B depend on the state: the error dynamics are not linear in z with constant coefficients")
     return Derivation(cfg, z_labels, w_labels, Am, Bm, identity, free, vdot, zsym, wsym,
                       dict(zip(p_labels, psym)), st, Pm, "; ".join(why))
+
+
+def _residual_counterexample(fun: ca.Function, nz: int, nw: int, npar: int, nrest: int) -> float:
+    """The largest |z' - A z - B w| over 4 seeded random points (z, w, rest ~ N(0, 1); parameters
+    in [0.5, 2], all positive like gains and inertias), or 0.0 where every residual is round-off.
+
+    Threshold 1e-6: the terms are of order one at these points, so round-off leaves residuals of
+    order 1e-15; a residual above 1e-6 is a counterexample to the identity, not an artefact.
+    """
+    rng = np.random.default_rng(20261217)
+    worst = 0.0
+    for _ in range(4):
+        args = [rng.standard_normal(nz), rng.standard_normal(nw), rng.uniform(0.5, 2.0, npar),
+                rng.standard_normal(nrest)]
+        r = np.abs(np.asarray(fun(*args)[2], dtype=float)).max(initial=0.0)
+        if np.isfinite(r):
+            worst = max(worst, float(r))
+    return worst if worst > 1e-6 else 0.0
 
 
 def _young_weights(der: Derivation) -> list:
