@@ -16,6 +16,7 @@ from typing import Callable
 import numpy as np
 
 from . import metrics as metrics_mod
+from .interrupts import deferred_interrupt
 from .scenario import Scenario
 from .simulate import SimulationResult, native_loop, resolve_backend, simulate
 
@@ -142,17 +143,28 @@ def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float
     if not parallel:
         try:
             for job in jobs:
-                finish(*one(job))
+                out = one(job)
+                with deferred_interrupt():   # a computed run is saved even if Ctrl-C comes meanwhile
+                    finish(*out)
         except KeyboardInterrupt:
             raise RunsInterrupted(dict(done), [n for n in names if n not in done]) from None
         return {n: done[n] for n in names if n in done}
     pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="symform-protocol")
+    futures = {}
     try:
-        futures = [pool.submit(one, job) for job in jobs]
+        futures = {pool.submit(one, job): job[0] for job in jobs}
         for fut in as_completed(futures):
-            finish(*fut.result())
+            with deferred_interrupt():
+                finish(*fut.result())
     except KeyboardInterrupt:
         stop.set()
+        try:
+            with deferred_interrupt():       # runs that finished computing meanwhile are saved too
+                for fut, name in futures.items():
+                    if name not in done and fut.done() and not fut.cancelled() and fut.exception() is None:
+                        finish(*fut.result())
+        except KeyboardInterrupt:            # a second Ctrl-C: stop saving, still report what was saved
+            pass
         pool.shutdown(wait=False, cancel_futures=True)
         raise RunsInterrupted(dict(done), [n for n in names if n not in done]) from None
     except BaseException:

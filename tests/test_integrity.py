@@ -240,29 +240,144 @@ def test_an_interrupted_report_keeps_the_previous_report(tmp_path, monkeypatch):
     assert e.value.kept == [str(tmp_path / "interrupted.json")]
 
 
+#: The child of the real Ctrl-C test: ``symform simulate`` as installed, with COM held after its first
+#: integration segment (inside simulate's progress hook) until the signal arrives, so the test presses
+#: Ctrl-C at a known point of a real run instead of guessing how long a run takes on a loaded machine.
+_HELD_CHILD = """\
+import sys, time
+from symform import study
+from symform.cli import main
+
+real = study.simulate
+
+def simulate(formation, *args, **kwargs):
+    if formation.config.name == "COM":
+        def held(fraction, message):
+            print("COM is integrating", flush=True)    # the event the test waits for
+            while True:                                 # until SIGINT (sleep returns to run the handler)
+                time.sleep(3600)
+        kwargs["progress"] = held
+    return real(formation, *args, **kwargs)
+
+study.simulate = simulate
+sys.exit(main(sys.argv[1:]))
+"""
+
+
 def test_a_real_ctrl_c_keeps_the_finished_run(tmp_path):
-    """SIGINT to a real ``symform simulate`` process while its second run integrates (VM, one after the other)."""
+    """SIGINT to a real ``symform simulate`` process while its second run integrates (VM, one after the other).
+
+    Synchronised on events the child prints (SIDO's "wrote" line, then COM's first segment), not on time.
+    """
     import os
     import signal
     import subprocess
     import sys
 
-    cfg = tmp_path / "long.toml"
-    cfg.write_text(TINY.replace("horizon = 0.02", "horizon = 40.0"))        # 40 000 steps: ~1-2 s per run
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY.replace("horizon = 0.02", "horizon = 0.2"))     # 200 steps: COM has several segments
+    child = tmp_path / "child.py"
+    child.write_text(_HELD_CHILD)
     env = dict(os.environ, SYMFORM_BACKEND="vm",
                PYTHONPATH=str(ROOT.parent) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen([sys.executable, "-m", "symform.cli", "simulate", "--config", str(cfg), "--out",
+    proc = subprocess.Popen([sys.executable, str(child), "simulate", "--config", str(cfg), "--out",
                              str(tmp_path / "out")], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                            text=True)
     lines = []
-    for line in proc.stdout:                 # wait until the first run is saved, then press Ctrl-C
+    for line in proc.stdout:                 # SIDO saved, COM integrating: press Ctrl-C
         lines.append(line)
-        if line.strip().startswith("wrote"):
+        if line.strip() == "COM is integrating":
             proc.send_signal(signal.SIGINT)
             break
-    out, err = proc.communicate(timeout=120)
+    out, err = proc.communicate(timeout=600)  # a safety net only: the child exits on the signal
+    assert any(x.strip().startswith("wrote") for x in lines), (lines, out, err)
     assert proc.returncode == 130, (lines, out, err)
     assert "runs that finished: SIDO" in err and "kept " in err
     kept = sorted(p.name for p in (tmp_path / "out").iterdir())
     assert kept == ["tiny_SIDO_exact.json", "tiny_SIDO_exact.npz", "tiny_SIDO_exact_metrics.json"], kept
-    assert SimulationResult.load(tmp_path / "out" / "tiny_SIDO_exact").time[-1] == pytest.approx(40.0)
+    assert SimulationResult.load(tmp_path / "out" / "tiny_SIDO_exact").time[-1] == pytest.approx(0.2)
+
+
+def _interrupt_during_save(monkeypatch, protocol="SIDO"):
+    """Ctrl-C (a real SIGINT to this process) as ``protocol``'s finished result starts being saved."""
+    import os
+    import signal
+
+    real = SimulationResult.save
+
+    def save(self, stem, *a, **k):
+        if self.protocol == protocol:
+            os.kill(os.getpid(), signal.SIGINT)          # delivered at once: Python runs its handler now
+        return real(self, stem, *a, **k)
+
+    monkeypatch.setattr(SimulationResult, "save", save)
+
+
+def test_ctrl_c_while_saving_a_finished_run_still_saves_it(tmp_path, monkeypatch, capsys):
+    """Item 6 of issue 16: SIDO printed "done" and was saving when Ctrl-C came; it is saved and reported."""
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY)
+    monkeypatch.setenv("SYMFORM_BACKEND", "vm")
+    _interrupt_during_save(monkeypatch)
+    rc = main(["simulate", "--config", str(cfg), "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert rc == 130
+    assert "runs that finished: SIDO" in err
+    kept = sorted(p.name for p in (tmp_path / "out").iterdir())
+    assert kept == ["tiny_SIDO_exact.json", "tiny_SIDO_exact.npz", "tiny_SIDO_exact_metrics.json"], kept
+    assert SimulationResult.load(tmp_path / "out" / "tiny_SIDO_exact").protocol == "SIDO"
+
+
+def test_parallel_runs_finished_during_a_save_are_saved_before_stopping(monkeypatch):
+    """The threaded path: both runs computed; Ctrl-C during SIDO's save; COM, already computed, is saved too."""
+    import os
+    import signal
+
+    from concurrent.futures import ThreadPoolExecutor, wait
+
+    sc = scenario.loads(TINY)
+    real = study.simulate
+    futures = []
+
+    class Pool(ThreadPoolExecutor):                             # remembers its futures, for the test to wait on
+        def submit(self, *a, **k):
+            futures.append(super().submit(*a, **k))
+            return futures[-1]
+
+    def fake(formation, *a, **k):
+        k["backend"] = "vm"
+        return real(formation, *a, **k)
+
+    monkeypatch.setattr(study, "simulate", fake)
+    monkeypatch.setattr(study, "native_loop", lambda *a, **k: object())       # "compiled": run in threads
+    monkeypatch.setattr(study, "ThreadPoolExecutor", Pool)
+    saved = []
+
+    def on_done(run):
+        if not saved:
+            wait(futures, timeout=600)                          # the other run has finished computing too
+            os.kill(os.getpid(), signal.SIGINT)                 # Ctrl-C while the first one is being saved
+        saved.append(run.protocol)
+
+    with pytest.raises(study.RunsInterrupted) as e:
+        study.run_protocols(sc, workers=2, backend="auto", on_done=on_done)
+    assert sorted(e.value.finished) == ["COM", "SIDO"] and e.value.pending == []
+    assert sorted(saved) == ["COM", "SIDO"]
+
+
+def test_deferred_interrupt_raises_after_the_body_and_not_before(monkeypatch):
+    import os
+    import signal
+
+    from symform.interrupts import deferred_interrupt, pending
+
+    steps = []
+    with pytest.raises(KeyboardInterrupt):
+        with deferred_interrupt():
+            os.kill(os.getpid(), signal.SIGINT)
+            steps.append(("after the signal", pending()))
+    assert steps == [("after the signal", True)]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler      # restored
+    with deferred_interrupt():                                  # no signal: nothing raised
+        steps.append("quiet")
+    assert steps[-1] == "quiet" and not pending()
