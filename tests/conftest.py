@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PAPER_TXT = ROOT.parent / "shared" / "paper.txt"
+#: The text of the paper symform is built from (shipped with the tests: the quotes in the code are checked
+#: verbatim against it).
+PAPER_TXT = ROOT / "tests" / "data" / "paper.txt"
 
 #: A scenario small enough for CLI and file tests: 20 steps of 1e-3 s, a sample every 10 steps
 #: (samples at t = 0, 0.01, 0.02 s), two protocols.

@@ -68,7 +68,7 @@ def test_new_files_get_the_usual_permissions(tmp_path):
 
 # ====================================================================== every writer of symform
 def _writers(result, tmp):
-    from symform.report import figures, html, paper
+    from symform.report import figures, html
     from symform.verify.audit import Audit
 
     def fig(path):
@@ -83,7 +83,7 @@ def _writers(result, tmp):
     return {
         "SimulationResult.save": (lambda: result.save(tmp / "run"), ["run.npz", "run.json"]),
         "SimulationResult.to_csv": (lambda: result.to_csv(tmp / "run.csv"), ["run.csv"]),
-        "report markdown/json": (lambda: paper._write(tmp / "report.md", "text"), ["report.md"]),
+        "report markdown/json": (lambda: fileio.write_text(tmp / "report.md", "text"), ["report.md"]),
         "report html": (lambda: html.write_html(md), ["r.html"]),
         "figures": (lambda: fig(tmp / "fig.png"), ["fig.png"]),
         "verification.json": (lambda: Audit("tiny", []).write(tmp / "verification.json"), ["verification.json"]),

@@ -59,6 +59,36 @@ def test_markdown_has_the_papers_tables_and_states_our_choices(quick):
     assert "<table>" in html and "<img" in html and "Derivation audit" in html
 
 
+def test_the_html_has_no_raw_tables_or_tex_and_every_image_exists(quick):
+    """What Python-Markdown made of the report (the browser check, marked slow, loads it in Chromium)."""
+    import re
+    from html.parser import HTMLParser
+
+    sc, files = quick
+
+    class Page(HTMLParser):
+        def __init__(self):
+            super().__init__()
+            self.texts, self.images, self.tables = [], [], 0
+
+        def handle_starttag(self, tag, attrs):
+            if tag == "img":
+                self.images.append(dict(attrs)["src"])
+            self.tables += tag == "table"
+
+        def handle_data(self, data):
+            self.texts.append(data)
+
+    page = Page()
+    page.feed((files.directory / "report.html").read_text())
+    text = "\n".join(page.texts)
+    assert "|---" not in text and not re.search(r"^\s*\|.*\|.*\|\s*$", text, re.M)
+    assert not re.search(r"\$[^$\s][^$]*\$|\\[A-Za-z]{2,}", text)
+    assert page.tables == files.markdown.read_text().count("\n|---") and page.tables >= 10
+    assert sorted(page.images) == sorted(f.name for f in files.figures)
+    assert all((files.directory / src).is_file() for src in page.images)
+
+
 def test_verification_json_is_written_with_the_report(quick):
     sc, files = quick
     rows = json.loads((files.directory / "verification.json").read_text())

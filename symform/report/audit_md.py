@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import sympy as sp
 
+from . import md
 
 __all__ = ["section"]
 
@@ -29,8 +30,22 @@ def _cell(v) -> str:
 
 
 def _quote(ref: str, limit: int = 400) -> str:
-    text = " ".join(ref.replace("$$", "$").split())
+    """The paper's sentence, its LaTeX as Unicode text; cut after ``limit`` characters."""
+    text = md.quote(ref)
     return text if len(text) <= limit else text[:limit] + " …"
+
+
+def _claims_tables(modes: list[str], by: dict) -> list[str]:
+    """One table per protocol (columns: its Ω̇_id modes), so no table is wider than the page."""
+    L: list[str] = []
+    protocols = list(dict.fromkeys(m.split("/")[0] for m in modes))
+    for proto in protocols:
+        cols = [m for m in modes if m.split("/")[0] == proto]
+        header = [f"claim ({proto})"] + [m.split("/", 1)[1].replace("/observer-", " obs:") for m in cols]
+        rows = [[TITLES[name]] + [_cell(by[name][m]) if m in by[name] else "—" for m in cols]
+                for name in TITLES if name in by]
+        L += md.table(header, rows) + [""]
+    return L
 
 
 def section(audit) -> list[str]:
@@ -55,16 +70,10 @@ def section(audit) -> list[str]:
     add("")
     add("### Which claims hold, per protocol and Ω̇_id mode")
     add("")
-    add("| claim | " + " | ".join(m.replace("/observer-", " obs:") for m in modes) + " |")
-    add("|---" * (len(modes) + 1) + "|")
     by = {}
     for v in claims:
         by.setdefault(v.name, {})[v.mode.split("/D~=0")[0]] = v
-    for name in TITLES:
-        if name not in by:
-            continue
-        add(f"| {TITLES[name]} | " + " | ".join(_cell(by[name][m]) if m in by[name] else "—" for m in modes) + " |")
-    add("")
+    L += _claims_tables(modes, by)
     add("Modes: `exact` — neighbours' true Ω̇_j (the paper's analysis); `estimated` — transmitted "
         "F_j + G_j sat(U_j) + D̂_j; `none` — Ω̇_j neglected. IDO `obs:commanded` drives the observer with U as "
         "printed, `obs:applied` with sat(U). — : the claim does not apply (no observer, or its premise μ̇₀ = D̃ "
@@ -131,11 +140,9 @@ def _lyapunov(audit) -> list[str]:
     A = der.A.extract(idx, idx)
     B = der.B.extract(idx, [0, 3])
     names = ["Ẽ_Θ", "ξ_Θ", "Ẽ_Ω", "ξ_Ω"]
-    add("| ż \\ | Ẽ_Θ | ξ_Θ | Ẽ_Ω | ξ_Ω | D̃ | ΔU |")
-    add("|---|---|---|---|---|---|---|")
-    for r in range(4):
-        cells = [f"`{sp.sstr(der._c(A[r, k]))}`" for k in range(4)] + [f"`{sp.sstr(der._c(B[r, k]))}`" for k in range(2)]
-        add(f"| d/dt {names[r]} | " + " | ".join(cells) + " |")
+    rows = [[f"d/dt {names[r]}"] + [f"`{sp.sstr(der._c(A[r, k]))}`" for k in range(4)]
+            + [f"`{sp.sstr(der._c(B[r, k]))}`" for k in range(2)] for r in range(4)]
+    L += md.table(("ż (row) · coefficient of (column)", "Ẽ_Θ", "ξ_Θ", "Ẽ_Ω", "ξ_Ω", "D̃", "ΔU"), rows)
     add("")
     add("Hence V̇ = zᵀ(A + Aᵀ)z/2 + zᵀB w. Cross terms:")
     add("")

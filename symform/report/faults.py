@@ -33,10 +33,11 @@ import numpy as np
 
 from .. import __version__, metrics as metrics_mod
 from ..errors import ParameterError
+from ..fileio import write_text
 from ..faults import ActuatorFault, FaultSchedule, LinkLoss, Switch, describe_unreachable, whole_steps
 from ..scenario import Scenario
 from ..study import run_protocols
-from . import figures
+from . import figures, md
 from .numbers import fmt as _fmt  # one number format for every report
 
 __all__ = ["onset", "fault_window", "measure", "sampled", "section", "sampled_section", "figure", "build",
@@ -244,11 +245,11 @@ def sampled_section(docs: dict, level: int = 2) -> list[str]:
          "moment (the recipe in the generated README).", "",
          f"Beside it is the continuous closed loop with the same faults, in the Ω̇_id mode the messages realise "
          f"(`{e0['omega_dot']}`). The protocol is {e0['protocol']}, and the windows are those of the sections "
-         f"above.", "",
-         "| fault | sampled: tracking max (rad) | sampled: consistency max (rad) | sampled: commanded U beyond "
-         "bounds (% of steps, window) | samples held / faulted (per drone) | continuous: tracking max (rad) | "
-         "continuous: consistency max (rad) | sampled / continuous (tracking) |",
-         "|---|---|---|---|---|---|---|---|"]
+         f"above.", ""]
+    header = ("fault", "sampled: tracking max (rad)", "sampled: consistency max (rad)",
+              "sampled: commanded U beyond bounds (% of steps, window)", "samples held / faulted (per drone)",
+              "continuous: tracking max (rad)", "continuous: consistency max (rad)", "sampled / continuous (tracking)")
+    cells = []
     for key, e in rows:
         sm, ct = e["sampled"], e["continuous"]
         cont_t = _fmt(ct.get("tracking_error_max"))
@@ -257,10 +258,10 @@ def sampled_section(docs: dict, level: int = 2) -> list[str]:
             cont_t += (" (**stopped**)" if at is None else
                        f" (**stopped at {_fmt(at)} s**{', before the window' if at <= e['sampled']['window'][0] else ''})")
         held = ", ".join(map(str, e["held_samples"])) + " / " + ", ".join(map(str, e["faulted_samples"]))
-        L.append(f"| {key} | {_fmt(sm['tracking_error_max'])} | {_fmt(sm['consistency_error_max'])} | "
-                 f"{_fmt(sm['commanded_beyond_bounds_pct_window'])} | {held} | {cont_t} | "
-                 f"{_fmt(ct.get('consistency_error_max'))} | "
-                 f"{_ratio(sm['tracking_error_max'], ct.get('tracking_error_max'))} |")
+        cells.append([key, _fmt(sm["tracking_error_max"]), _fmt(sm["consistency_error_max"]),
+                      _fmt(sm["commanded_beyond_bounds_pct_window"]), held, cont_t,
+                      _fmt(ct.get("consistency_error_max")), _ratio(sm["tracking_error_max"], ct.get("tracking_error_max"))])
+    L += md.table(header, cells)
     L += ["", "Errors are the largest over drones and axes, over the fault window. The sampled and continuous "
           "loops differ by the sampling:", "",
           "- a zero-order hold on loops with K T = 0.5 at 1 kHz;",
@@ -284,10 +285,10 @@ def section(doc: dict, figure_name: str | None = None, level: int = 2, title: st
              + ("(from the fault's onset to the end of the run)." if doc["onset"] > 0 else
                 "(the fault lasts the whole run: the steady-state window)."))
     L.append("")
-    L.append("| protocol | status | tracking max (rad) | tracking RMS (rad) | consistency max (rad) | "
-             "consistency RMS (rad) | commanded U beyond bounds (% of steps: run / window) | "
-             "applied torque within bounds | fault-free tracking max / consistency max (rad) |")
-    L.append("|---|---|---|---|---|---|---|---|---|")
+    header = ("protocol", "status", "tracking max (rad)", "tracking RMS (rad)", "consistency max (rad)",
+              "consistency RMS (rad)", "commanded U beyond bounds (% of steps: run / window)",
+              "applied torque within bounds", "fault-free tracking max / consistency max (rad)")
+    cells = []
     for name, e in doc["protocols"].items():
         status = "ran to the end" if e["status"] == "ok" else f"**stopped at {_fmt(e.get('stopped_at'))} s**"
         ff = e.get("fault_free", {})
@@ -295,13 +296,15 @@ def section(doc: dict, figure_name: str | None = None, level: int = 2, title: st
                    ("**no**" if "applied_within_bounds" in e else "—"))
         if e.get("applied_max_over_bound") is not None:
             applied += f" (max {e['applied_max_over_bound']:.3g} × bound)"
-        L.append(f"| {name} | {status} | {_fmt(e.get('tracking_error_max'))} "
-                 f"({_ratio(e.get('tracking_error_max'), ff.get('tracking_error_max'))}) | "
-                 f"{_fmt(e.get('tracking_error_rms'))} | {_fmt(e.get('consistency_error_max'))} "
-                 f"({_ratio(e.get('consistency_error_max'), ff.get('consistency_error_max'))}) | "
-                 f"{_fmt(e.get('consistency_error_rms'))} | {_fmt(e.get('commanded_beyond_bounds_pct'))} / "
-                 f"{_fmt(e.get('commanded_beyond_bounds_pct_window'))} | {applied} | "
-                 f"{_fmt(ff.get('tracking_error_max'))} / {_fmt(ff.get('consistency_error_max'))} |")
+        cells.append([name, status,
+                      f"{_fmt(e.get('tracking_error_max'))} ({_ratio(e.get('tracking_error_max'), ff.get('tracking_error_max'))})",
+                      _fmt(e.get("tracking_error_rms")),
+                      f"{_fmt(e.get('consistency_error_max'))} "
+                      f"({_ratio(e.get('consistency_error_max'), ff.get('consistency_error_max'))})",
+                      _fmt(e.get("consistency_error_rms")),
+                      f"{_fmt(e.get('commanded_beyond_bounds_pct'))} / {_fmt(e.get('commanded_beyond_bounds_pct_window'))}",
+                      applied, f"{_fmt(ff.get('tracking_error_max'))} / {_fmt(ff.get('consistency_error_max'))}"])
+    L += md.table(header, cells)
     L.append("")
     L.append("Errors are the largest over drones and axes; (×…) is the ratio to the same protocol without the "
              "fault over the same window.")
@@ -314,15 +317,15 @@ def section(doc: dict, figure_name: str | None = None, level: int = 2, title: st
     per = []
     for name, e in doc["protocols"].items():
         for drone, d in e.get("drones", {}).items():
-            per.append(f"| {name} | {drone} | {', '.join(_fmt(v) for v in d['tracking_error_max'])} | "
-                       f"{_fmt(d['consistency_error_max'])} | {_fmt(d['saturation_violation_pct'])} | "
-                       f"{', '.join(_fmt(v) for v in d['u_cmd_max'])} | "
-                       f"{', '.join(_fmt(v) for v in d.get('applied_max', []) or [])} |")
+            per.append([name, drone, ", ".join(_fmt(v) for v in d["tracking_error_max"]),
+                        _fmt(d["consistency_error_max"]), _fmt(d["saturation_violation_pct"]),
+                        ", ".join(_fmt(v) for v in d["u_cmd_max"]),
+                        ", ".join(_fmt(v) for v in d.get("applied_max", []) or [])])
     if per:
-        L += ["Per drone (errors over the window; the saturation share and the torques over the whole run):", "",
-              "| protocol | drone | tracking max (r, p, y) rad | consistency max (rad) | commanded beyond bounds "
-              "(% of steps) | max commanded |U| (r, p, y) N·m | max applied |U| (r, p, y) N·m |",
-              "|---|---|---|---|---|---|---|"] + per + [""]
+        L += ["Per drone (errors over the window; the saturation share and the torques over the whole run):", ""]
+        L += md.table(("protocol", "drone", "tracking max (r, p, y) rad", "consistency max (rad)",
+                       "commanded beyond bounds (% of steps)", "max commanded |U| (r, p, y) N·m",
+                       "max applied |U| (r, p, y) N·m"), per) + [""]
     if figure_name:
         L += [f"![Tracking error, {doc['scenario']}]({figure_name})", "",
               "*‖Θ_i − Θ₀‖ of every drone (log scale), one panel per protocol; grey: the fault-free run's worst "
@@ -335,7 +338,8 @@ def figure(doc: dict, runs: dict, baseline: dict | None, path: Path, errors: dic
     import matplotlib.pyplot as plt
 
     names = list(doc["protocols"])
-    fig, axes = plt.subplots(1, len(names), figsize=(4.6 * len(names), 3.4), sharey=True, squeeze=False)
+    fig, axes = plt.subplots(1, len(names), figsize=(4.6 * len(names), 3.8), sharey=True, squeeze=False,
+                             layout="constrained")
     spans = _spans(doc)
     for c, name in enumerate(names):
         ax = axes[0, c]
@@ -356,9 +360,8 @@ def figure(doc: dict, runs: dict, baseline: dict | None, path: Path, errors: dic
         ax.set_xlabel("t (s)")
         if c == 0:
             ax.set_ylabel("‖Θ_i − Θ₀‖ (rad)")
-    axes[0, 0].legend(fontsize=7, loc="lower right")
+    figures.legend_below(fig, max(axes[0], key=lambda a: len(a.get_legend_handles_labels()[1])))
     fig.suptitle(f"{doc['scenario']}: " + "; ".join(doc["fault_text"]), fontsize=9)
-    fig.tight_layout()
     return figures.save(fig, path)
 
 
@@ -432,8 +435,6 @@ def build(scenarios: dict, out: str | Path, *, progress: Callable[[str], None] |
     Path
         The Markdown report.
     """
-    from .paper import _write
-
     say = progress or (lambda s: None)
     choices = ("auto", "c", "python", None)
     if sampled_backend not in choices:
@@ -473,9 +474,9 @@ def build(scenarios: dict, out: str | Path, *, progress: Callable[[str], None] |
     metrics = {"symform_version": __version__, "units": {"tracking_error": "rad", "consistency_error": "rad",
                                                          "pct": "% of integration steps", "time": "s"},
                "faults": docs}
-    _write(out / "metrics.json", json.dumps(metrics, indent=1, default=_json) + "\n")
+    write_text(out / "metrics.json", json.dumps(metrics, indent=1, default=_json) + "\n")
     md = _markdown(docs, figs, scenarios, time.perf_counter() - t0, sources)
-    path = _write(out / "report.md", md)
+    path = write_text(out / "report.md", md)
     from .html import write_html
 
     write_html(path)
@@ -502,23 +503,24 @@ def _markdown(docs: dict, figs: dict, scenarios: dict, wall: float, sources: dic
           f"scenario file; every number below is measured by symform {__version__} (CasADi {ca.__version__}, "
           f"{', '.join(backends) or 'vm'} path) from its own simulation, beside the same protocol without the "
           f"fault. Wall time {wall:.0f} s. Generated by `analysis/faults.py`.", ""]
-    L += ["## Summary", "",
-          "| fault | protocol | status | tracking max (rad) | × fault-free | consistency max (rad) | × fault-free | "
-          "commanded U beyond bounds (% of steps, window) | applied within bounds | unreachable followers |",
-          "|---|---|---|---|---|---|---|---|---|---|"]
+    L += ["## Summary", ""]
+    cells = []
     for key, d in docs.items():
         unreach = ("; ".join(f"{', '.join(map(str, r['drones']))} from {r['start']:g} s" for r in d["unreachable"])
                    or "none")
         for name, e in d["protocols"].items():
             ff = e.get("fault_free", {})
             st = "ok" if e["status"] == "ok" else f"**stopped at {_fmt(e.get('stopped_at'))} s**"
-            L.append(f"| {key} | {name} | {st} | {_fmt(e.get('tracking_error_max'))} | "
-                     f"{_ratio(e.get('tracking_error_max'), ff.get('tracking_error_max'))} | "
-                     f"{_fmt(e.get('consistency_error_max'))} | "
-                     f"{_ratio(e.get('consistency_error_max'), ff.get('consistency_error_max'))} | "
-                     f"{_fmt(e.get('commanded_beyond_bounds_pct_window'))} | "
-                     f"{'yes' if e.get('applied_within_bounds') else '**no**' if 'applied_within_bounds' in e else '—'} | "
-                     f"{unreach} |")
+            cells.append([key, name, st, _fmt(e.get("tracking_error_max")),
+                          _ratio(e.get("tracking_error_max"), ff.get("tracking_error_max")),
+                          _fmt(e.get("consistency_error_max")),
+                          _ratio(e.get("consistency_error_max"), ff.get("consistency_error_max")),
+                          _fmt(e.get("commanded_beyond_bounds_pct_window")),
+                          "yes" if e.get("applied_within_bounds") else
+                          "**no**" if "applied_within_bounds" in e else "—", unreach])
+    L += md.table(("fault", "protocol", "status", "tracking max (rad)", "× fault-free", "consistency max (rad)",
+                   "× fault-free", "commanded U beyond bounds (% of steps, window)", "applied within bounds",
+                   "unreachable followers"), cells)
     L += ["", "Errors: the largest over drones and axes, over the window after the fault (the whole window is given "
           "in each section). A stopped run diverged or left the envelope `[simulation] envelope`; its numbers are "
           "those of what it computed.", ""]

@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from ..layout import AXES  # noqa: E402
 
-__all__ = ["attitude", "tracking_error", "torques", "disturbance", "save"]
+__all__ = ["attitude", "tracking_error", "torques", "disturbance", "save", "legend_below"]
 
 COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown")
 
@@ -27,10 +27,17 @@ def save(fig, path: Path) -> Path:
         plt.close(fig)
 
 
+def legend_below(fig, ax, ncol: int | None = None) -> None:
+    """The legend of ``ax`` under all the axes (constrained layout makes room): it never covers data."""
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=ncol or len(labels), fontsize=8, frameon=False)
+
+
 def attitude(runs: dict, path: Path) -> Path:
     """Attitude of every drone against the leader, one column per protocol, one row per axis."""
     names = list(runs)
-    fig, axes = plt.subplots(3, len(names), figsize=(4.2 * len(names), 7), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(3, len(names), figsize=(4.2 * len(names), 7.6), sharex=True, squeeze=False,
+                             layout="constrained")
     for c, name in enumerate(names):
         r = runs[name].result
         th, th0 = r.state("theta"), r.signal("theta0")
@@ -44,15 +51,17 @@ def attitude(runs: dict, path: Path) -> Path:
             if k == 0:
                 ax.set_title(name)
         axes[-1, c].set_xlabel("t (s)")
-    axes[0, 0].legend(fontsize=7, loc="upper right")
-    fig.suptitle("Attitude vs leader (curves overlap: errors are ~1e-5 rad)")
-    fig.tight_layout()
+    legend_below(fig, axes[0, 0])
+    worst = max(float(np.max(run.metrics.drone(d.drone).tracking_error_max)) for run in runs.values()
+                for d in run.metrics.drones)
+    fig.suptitle(f"Attitude vs leader (largest tracking error in the steady-state window: {worst:.2g} rad)")
     return save(fig, path)
 
 
 def tracking_error(runs: dict, drones, path: Path) -> Path:
     """|Theta_ik - Theta_0k| on a log scale, one panel per drone, protocols overlaid (roll)."""
-    fig, axes = plt.subplots(len(drones), 3, figsize=(13, 3.0 * len(drones)), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(len(drones), 3, figsize=(13, 3.0 * len(drones) + 0.4), sharex=True, squeeze=False,
+                             layout="constrained")
     for row, i in enumerate(drones):
         for k in range(3):
             ax = axes[row, k]
@@ -67,15 +76,15 @@ def tracking_error(runs: dict, drones, path: Path) -> Path:
                 ax.set_ylabel("|Θ_ik − Θ_0k| (rad)")
     for k in range(3):
         axes[-1, k].set_xlabel("t (s)  (grey: steady-state window)")
-    axes[0, 0].legend(fontsize=8)
-    fig.tight_layout()
+    legend_below(fig, axes[0, 0])
     return save(fig, path)
 
 
 def torques(runs: dict, drone: int, path: Path, zoom: float = 0.1) -> Path:
     """Commanded and applied torques with the bounds: whole run and the first ``zoom`` seconds."""
     names = list(runs)
-    fig, axes = plt.subplots(len(names), 2, figsize=(12, 2.8 * len(names)), squeeze=False)
+    fig, axes = plt.subplots(len(names), 2, figsize=(12, 2.8 * len(names) + 0.4), squeeze=False,
+                             layout="constrained")
     for row, name in enumerate(names):
         r = runs[name].result
         u, us = r.signal("u_cmd")[:, drone - 1], r.signal("u_sat")[:, drone - 1]
@@ -96,9 +105,8 @@ def torques(runs: dict, drone: int, path: Path, zoom: float = 0.1) -> Path:
                 ax.set_ylim(-2.5 * top, 2.5 * top)
         axes[row, 0].set_xlabel("t (s)")
         axes[row, 1].set_xlabel("t (s)")
-    axes[0, 0].legend(fontsize=7, ncol=2)
+    legend_below(fig, axes[0, 0])
     fig.suptitle("Commanded U (solid) and applied sat(U) (dotted); bounds dashed")
-    fig.tight_layout()
     return save(fig, path)
 
 
@@ -107,7 +115,8 @@ def disturbance(runs: dict, drone: int, path: Path) -> Path:
     names = [n for n, r in runs.items() if r.result.meta.get("law", {}).get("observer")]
     if not names:
         names = list(runs)
-    fig, axes = plt.subplots(len(names), 2, figsize=(12, 2.8 * len(names)), squeeze=False)
+    fig, axes = plt.subplots(len(names), 2, figsize=(12, 2.8 * len(names) + 0.4), squeeze=False,
+                             layout="constrained")
     for row, name in enumerate(names):
         r = runs[name].result
         d, dh = r.signal("d")[:, drone - 1], r.signal("d_hat")[:, drone - 1]
@@ -119,6 +128,5 @@ def disturbance(runs: dict, drone: int, path: Path) -> Path:
             ax.set_title(f"{name}, drone {drone}, {AXES[k]}")
             ax.set_ylabel("rad/s²")
             ax.set_xlabel("t (s)")
-    axes[0, 0].legend(fontsize=8)
-    fig.tight_layout()
+    legend_below(fig, axes[0, 0])
     return save(fig, path)

@@ -18,14 +18,15 @@ import casadi as ca
 import numpy as np
 
 from .. import __version__, paperdata
+from ..fileio import write_text  # atomic: never a half-written report
 from ..law import OMEGA_DOT_MODES
 from ..layout import AXES
 from ..scenario import Scenario
 from ..study import STEP_TOLERANCES, Run, run_protocols, step_check
-from . import figures
+from . import figures, md
 from .numbers import fmt
 
-__all__ = ["build", "ReportFiles"]
+__all__ = ["build", "ReportFiles", "Context", "SECTIONS"]
 
 
 @dataclass(frozen=True)
@@ -43,13 +44,6 @@ def _ratio_words(measured: float, paper: float) -> str:
     if 0.5 <= r <= 2:
         return f"within ×2 (×{r:.2g})"
     return f"×{r:.2g} of paper" if r > 0 else "paper ≠ 0"
-
-
-def _write(path: Path, text: str) -> Path:
-    """Write ``text`` atomically (a temporary file, then a rename): never a half-written report."""
-    from ..fileio import write_text
-
-    return write_text(path, text)
 
 
 def _metrics_doc(runs: dict[str, Run]) -> dict:
@@ -104,7 +98,7 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
         except RunsInterrupted as exc:
             finished[key] = exc.finished
             exc.finished = {f"{k}/{n}": r for k, rs in finished.items() for n, r in rs.items()}
-            exc.kept = [str(_write(out / "interrupted.json", json.dumps(
+            exc.kept = [str(write_text(out / "interrupted.json", json.dumps(
                 {"scenario": scenario.name, "interrupted": True, "note": "metrics of the runs that finished "
                  "before Ctrl-C; the other report files are those of the previous complete report, if any",
                  "stages": {k: _metrics_doc(rs) for k, rs in finished.items()}}, indent=1) + "\n"))]
@@ -140,14 +134,33 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
         audit.write(out / "verification.json")
 
     say("writing figures")
+    figs = _figures(scenario, main, out)
+    metrics_path = write_text(out / "metrics.json", json.dumps(_metrics_json(scenario, main, real, fault_doc, checks),
+                                                               indent=1, sort_keys=False) + "\n")
+    text = _markdown(Context(scenario, main, fine, real, checks, figs, time.perf_counter() - t_start, audit,
+                             fault_doc))
+    md_path = write_text(out / "report.md", text)
+    from .html import write_html
+
+    html_path = write_html(md_path)
+    say(f"wrote {md_path}, {html_path.name} and {metrics_path.name} in {time.perf_counter() - t_start:.0f} s")
+    return ReportFiles(out, md_path, metrics_path, figs)
+
+
+def _figures(scenario: Scenario, main: dict, out: Path) -> tuple:
     tables = [d for d in paperdata.TABLE_DRONES if d <= scenario.n] or [1]
-    figs = (
+    return (
         figures.attitude(main, out / "attitude.png"),
         figures.tracking_error(main, tables, out / "tracking_error.png"),
         figures.torques(main, 1, out / "torques_drone1.png"),
         figures.torques(main, tables[0], out / f"torques_drone{tables[0]}.png"),
         figures.disturbance(main, tables[0], out / "disturbance.png"),
     )
+
+
+def _metrics_json(scenario: Scenario, main: dict, real: dict | None, fault_doc: dict | None, checks: list) -> dict:
+    """The content of ``metrics.json``: every number of the report, with units."""
+    sim = scenario.sim
     doc = {
         "scenario": scenario.name,
         "dt": sim.dt, "horizon": sim.horizon, "window": list(next(iter(main.values())).metrics.window),
@@ -167,310 +180,331 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
             "tolerance_note": "kind 'steps': at most value x 100 dt / horizon percentage points",
             "rows": [c.__dict__ | {"ok": c.ok} for c in checks],
         }
-    metrics_path = _write(out / "metrics.json", json.dumps(doc, indent=1, sort_keys=False) + "\n")
-    md = _markdown(scenario, main, fine, real, checks, figs, time.perf_counter() - t_start, audit, fault_doc)
-    md_path = _write(out / "report.md", md)
-    from .html import write_html
-
-    html_path = write_html(md_path)
-    say(f"wrote {md_path}, {html_path.name} and {metrics_path.name} in {time.perf_counter() - t_start:.0f} s")
-    return ReportFiles(out, md_path, metrics_path, figs)
+    return doc
 
 
 # ---------------------------------------------------------------------- markdown
-def _markdown(sc: Scenario, main, fine, real, checks, figs, wall, audit=None, fault_doc=None) -> str:
-    L: list[str] = []
-    add = L.append
-    names = list(main)
-    tables = [d for d in paperdata.TABLE_DRONES if d <= sc.n] or [1]
-    paper_cmp = sc.name == "paper"
-    r0 = next(iter(main.values()))
-    w0, w1 = r0.metrics.window
+@dataclass(frozen=True)
+class Context:
+    """What every section of the report reads: the scenario, the runs and the checks.
 
-    add(f"# symform report — scenario `{sc.name}`")
-    add("")
-    add(f"{sc.description}")
-    add("")
-    add(f"Generated by `symform report` (symform {__version__}, CasADi {ca.__version__}, "
-        f"Python {platform.python_version()}; simulations on the "
-        f"{'compiled (gcc)' if r0.result.meta.get('backend') == 'native' else 'CasADi virtual-machine'} path). "
-        f"Every number below is measured by symform from its own "
-        f"simulation; the paper's values (from `paper.txt`) are quoted beside ours and are never "
-        f"used in a computation. Wall time {wall:.0f} s.")
-    add("")
+    ``main``: the ``exact``-mode runs; ``fine``: the same at dt/2 (or None); ``real``: the
+    ``estimated`` mode (or None); ``tables``: the drones of the paper's tables present here.
+    """
 
-    # ---------------------------------------------------------------- summary
-    add("## Summary")
-    add("")
-    for line in _summary(sc, main, fine, real, checks, tables, paper_cmp):
-        add(f"- {line}")
-    if audit is not None:
-        for line in _audit_summary(audit):
-            add(f"- {line}")
-    add("")
+    sc: Scenario
+    main: dict
+    fine: dict | None
+    real: dict | None
+    checks: list
+    figs: tuple
+    wall: float
+    audit: object = None
+    fault_doc: dict | None = None
 
-    # ---------------------------------------------------------------- faults
-    if fault_doc is not None:
-        from .faults import section as fault_section
+    @property
+    def names(self) -> list[str]:
+        return list(self.main)
 
-        L += fault_section(fault_doc, "faults.png")
+    @property
+    def tables(self) -> list[int]:
+        return [d for d in paperdata.TABLE_DRONES if d <= self.sc.n] or [1]
 
-    # ---------------------------------------------------------------- scenario
-    add("## Scenario")
-    add("")
+    @property
+    def paper_cmp(self) -> bool:
+        return self.sc.name == "paper"
+
+    @property
+    def first(self) -> Run:
+        return next(iter(self.main.values()))
+
+    @property
+    def window(self) -> tuple:
+        return tuple(self.first.metrics.window)
+
+
+def _header(c: Context) -> list[str]:
+    r0 = c.first
+    path = "compiled (gcc)" if r0.result.meta.get("backend") == "native" else "CasADi virtual-machine"
+    return [f"# symform report — scenario `{c.sc.name}`", "", f"{c.sc.description}", "",
+            f"Generated by `symform report` (symform {__version__}, CasADi {ca.__version__}, "
+            f"Python {platform.python_version()}; simulations on the {path} path). Every number below is measured "
+            f"by symform from its own simulation; the paper's values (from the paper's text, `paperdata.py`) are "
+            f"quoted beside ours and are never used in a computation. Wall time {c.wall:.0f} s.", ""]
+
+
+def _summary_section(c: Context) -> list[str]:
+    lines = _summary(c.sc, c.main, c.fine, c.real, c.checks, c.tables, c.paper_cmp)
+    if c.audit is not None:
+        lines += _audit_summary(c.audit)
+    return ["## Summary", ""] + [f"- {line}" for line in lines] + [""]
+
+
+def _faults_section(c: Context) -> list[str]:
+    if c.fault_doc is None:
+        return []
+    from .faults import section as fault_section
+
+    return fault_section(c.fault_doc, "faults.png")
+
+
+def _scenario_section(c: Context) -> list[str]:
+    sc = c.sc
     d, g = sc.drones[0], sc.gains[0]
-    add("| item | value |")
-    add("|---|---|")
-    add(f"| followers | {sc.n} |")
-    add(f"| graph | {sc.topology.describe()} — σ_min((L+B)⊗I₃) = {sc.topology.sigma_min:.4g} |")
-    add(f"| inertia J (N·m·s²/rad) | {', '.join(fmt(v) for v in d.inertia)} |")
-    add(f"| torque bounds (N·m) | roll/pitch ±{fmt(d.u_upper[0])}, yaw ±{fmt(d.u_upper[2])} "
-        f"(lower {', '.join(fmt(v) for v in d.u_lower)}; upper {', '.join(fmt(v) for v in d.u_upper)}) |")
-    add(f"| leader Θ₀(t) (rad) | roll `{sc.leader.roll}`, pitch `{sc.leader.pitch}`, yaw `{sc.leader.yaw}` |")
-    add(f"| disturbance D_i (rad/s²) | roll `{sc.disturbance.roll}`, pitch `{sc.disturbance.pitch}`, "
-        f"yaw `{sc.disturbance.yaw}` |")
-    add(f"| gains | K_Θ = {g.k_theta[0]:g}, K_Ω = {g.k_omega[0]:g}, P_Θ = {g.p_theta[0]:g}, "
-        f"P_Ω = {g.p_omega[0]:g}, h₁ = {g.h1[0]:g}, h₂ = {g.h2[0]:g} (each diag(k, k, k)) |")
+    w0, w1 = c.window
     rho = sc.differentiator.rho_array[:, 0]
-    add(f"| differentiator | order {sc.differentiator.order}, ρ = ({', '.join(f'{v:g}' for v in rho)}) |")
-    add(f"| initial conditions | Θ_i(0) = {_init(sc.theta0)}, Ω_i(0) = {_init(sc.omega0)} |")
-    add(f"| integration | {sc.sim.method}, dt = {sc.sim.dt:g} s, horizon {sc.sim.horizon:g} s "
-        f"({sc.sim.steps} steps per run), stored every {sc.sim.sample_every} steps |")
-    add(f"| steady-state window | [{w0:g}, {w1:g}] s |")
-    add("")
+    rows = [
+        ("followers", sc.n),
+        ("graph", f"{sc.topology.describe()} — σ_min((L+B)⊗I₃) = {sc.topology.sigma_min:.4g}"),
+        ("inertia J (N·m·s²/rad)", ", ".join(fmt(v) for v in d.inertia)),
+        ("torque bounds (N·m)", f"roll/pitch ±{fmt(d.u_upper[0])}, yaw ±{fmt(d.u_upper[2])} "
+                                f"(lower {', '.join(fmt(v) for v in d.u_lower)}; upper "
+                                f"{', '.join(fmt(v) for v in d.u_upper)})"),
+        ("leader Θ₀(t) (rad)", f"roll `{sc.leader.roll}`, pitch `{sc.leader.pitch}`, yaw `{sc.leader.yaw}`"),
+        ("disturbance D_i (rad/s²)", f"roll `{sc.disturbance.roll}`, pitch `{sc.disturbance.pitch}`, "
+                                     f"yaw `{sc.disturbance.yaw}`"),
+        ("gains", f"K_Θ = {g.k_theta[0]:g}, K_Ω = {g.k_omega[0]:g}, P_Θ = {g.p_theta[0]:g}, "
+                  f"P_Ω = {g.p_omega[0]:g}, h₁ = {g.h1[0]:g}, h₂ = {g.h2[0]:g} (each diag(k, k, k))"),
+        ("differentiator", f"order {sc.differentiator.order}, ρ = ({', '.join(f'{v:g}' for v in rho)})"),
+        ("initial conditions", f"Θ_i(0) = {_init(sc.theta0)}, Ω_i(0) = {_init(sc.omega0)}"),
+        ("integration", f"{sc.sim.method}, dt = {sc.sim.dt:g} s, horizon {sc.sim.horizon:g} s "
+                        f"({sc.sim.steps} steps per run), stored every {sc.sim.sample_every} steps"),
+        ("steady-state window", f"[{w0:g}, {w1:g}] s"),
+    ]
+    L = ["## Scenario", ""] + md.table(("item", "value"), rows) + [""]
     for note in sc.notes:
-        add(f"> **Our choice.** {note}")
-        add("")
+        L += [f"> **Our choice.** {note}", ""]
+    return L
 
-    # ---------------------------------------------------------------- choices
-    add("## Interpretation choices")
-    add("")
-    add("The paper leaves these points open; each is a named option of symform (scenario TOML key in "
-        "brackets), and this run used:")
-    add("")
-    df = sc.differentiator
-    add(f"- **Differentiator form** [`differentiator.form = \"{df.form}\"`]: Levant's "
-        + ("recursive arbitrary-order robust exact differentiator (Levant 2003)" if df.form == "recursive"
-           else "non-recursive homogeneous differentiator (Levant 2005)")
-        + f" of order {df.order}, input μ₀.")
-    add(f"- **How ρ₀…ρ_n enter** [`differentiator.gain_index = \"{df.gain_index}\"`]: "
-        + ("Levant's numbering — ρ₀ multiplies the discontinuous last equation, ρ_n the first "
-           "(the paper's values increase with the index as Levant's λ₀ < λ₁ < λ₂ do). "
-           "In Levant's parametrisation ρ_k = λ_k L^{1/(k+1)}, so ρ = (0.001, 0.01, 0.1) correspond to "
-           "a Lipschitz constant L of about 4·10⁻⁵–9·10⁻⁴ for μ₀'s third derivative."
-           if df.gain_index == "levant" else "ρ₀ on the first equation, ρ_n on the last."))
-    add(f"- **Which output is λ₀** [`differentiator.output = \"{df.output}\"`]: "
-        + ("the state z₁ (the differentiator's estimate of μ̇₀)." if df.output == "z1"
-           else "v₀ = ż₀ (the first equation's right-hand side)."))
-    add(f"- **Ω̇_id** [`law.omega_dot`]: it contains the neighbours' accelerations Ω̇_j. The tables use "
-        f"`exact` — {OMEGA_DOT_MODES['exact']}; **a drone cannot have it in flight**. Beside it we run "
-        f"`estimated` — {OMEGA_DOT_MODES['estimated']}. In both modes U_i depends on its neighbours' "
-        f"same-instant torques (an algebraic loop); symform solves it exactly "
-        f"({_loop_words(main)}).")
-    add(f"- **IDO's observer input** [`law.ido_observer_input = \"{sc.law.ido_observer_input}\"`]: without "
-        f"the auxiliary system the paper's Ż_Ω equation is used as printed, with the "
-        f"{sc.law.ido_observer_input} torque"
-        + (" U_i (so IDO's observer also absorbs G ΔU)." if sc.law.ido_observer_input == "commanded"
-           else " sat(U_i)."))
-    add(f"- **Observer initial conditions** [`law.observer_init = \"{sc.law.observer_init}\"`]: "
-        + ("Z_Ω(0) = Ẽ_Ω(0), so μ₀(0) = 0; the differentiator starts on its input (z₀(0) = μ₀(0), "
-           "higher states 0); D̂(0) = 0 and ∫sgn(μ₁) starts at 0."
-           if sc.law.observer_init == "consistent" else "all observer states start at 0."))
-    add("- **COM** is the same law with the observer and the auxiliary system switched off "
-        "(D̂ ≡ 0, ξ ≡ 0); **IDO** switches off the auxiliary system only.")
-    add("- **Which statistic the paper's tables report** is not stated: we give the max and the RMS of "
-        f"each error over the steady-state window [{w0:g}, {w1:g}] s, and the share of *all* "
-        "integration steps for saturation violations.")
-    add("")
 
-    # ---------------------------------------------------------------- the paper's tables
-    add("## The paper's tables, measured")
-    add("")
-    add("Each cell: **our value** (paper's value; our/paper ratio). Drones as in the paper's tables.")
-    add("")
-    add("### Table 1 — attitude tracking error |Θ_ik − Θ₀k| (rad), max over the window")
-    add("")
-    L += _table1(main, tables, "tracking_error_max", paper_cmp)
-    add("")
-    add("RMS over the same window:")
-    add("")
-    L += _table1(main, tables, "tracking_error_rms", paper_cmp)
-    add("")
-    add("### Table 2 — consistency error sqrt(Σ_j a_ij ‖Θ_i − Θ_j‖²) (rad)")
-    add("")
-    hdr = "| Control Protocol | " + " | ".join(f"Drone {i}: Consistency Error (max / RMS)" for i in tables) + " |"
-    add(hdr)
-    add("|---" * (len(tables) + 1) + "|")
-    for name in names:
-        cells = []
-        for i in tables:
-            m = main[name].metrics.drone(i)
-            ref = paperdata.CONSISTENCY_ERROR.get(name, {}).get(i) if paper_cmp else None
-            cell = f"**{fmt(m.consistency_error_max)}** / {fmt(m.consistency_error_rms)}"
+def _choices_section(c: Context) -> list[str]:
+    sc, df = c.sc, c.sc.differentiator
+    w0, w1 = c.window
+    law = sc.law
+    return ["## Interpretation choices", "",
+            "The paper leaves these points open; each is a named option of symform (scenario TOML key in "
+            "brackets), and this run used:", "",
+            f"- **Differentiator form** [`differentiator.form = \"{df.form}\"`]: Levant's "
+            + ("recursive arbitrary-order robust exact differentiator (Levant 2003)" if df.form == "recursive"
+               else "non-recursive homogeneous differentiator (Levant 2005)") + f" of order {df.order}, input μ₀.",
+            f"- **How ρ₀…ρ_n enter** [`differentiator.gain_index = \"{df.gain_index}\"`]: "
+            + ("Levant's numbering — ρ₀ multiplies the discontinuous last equation, ρ_n the first "
+               "(the paper's values increase with the index as Levant's λ₀ < λ₁ < λ₂ do). "
+               "In Levant's parametrisation ρ_k = λ_k L^(1/(k+1)), so ρ = (0.001, 0.01, 0.1) correspond to "
+               "a Lipschitz constant L of about 4·10⁻⁵–9·10⁻⁴ for μ₀'s third derivative."
+               if df.gain_index == "levant" else "ρ₀ on the first equation, ρ_n on the last."),
+            f"- **Which output is λ₀** [`differentiator.output = \"{df.output}\"`]: "
+            + ("the state z₁ (the differentiator's estimate of μ̇₀)." if df.output == "z1"
+               else "v₀ = ż₀ (the first equation's right-hand side)."),
+            f"- **Ω̇_id** [`law.omega_dot`]: it contains the neighbours' accelerations Ω̇_j. The tables use "
+            f"`exact` — {OMEGA_DOT_MODES['exact']}; **a drone cannot have it in flight**. Beside it we run "
+            f"`estimated` — {OMEGA_DOT_MODES['estimated']}. In both modes U_i depends on its neighbours' "
+            f"same-instant torques (an algebraic loop); symform solves it exactly ({_loop_words(c.main)}).",
+            f"- **IDO's observer input** [`law.ido_observer_input = \"{law.ido_observer_input}\"`]: without "
+            f"the auxiliary system the paper's Ż_Ω equation is used as printed, with the "
+            f"{law.ido_observer_input} torque"
+            + (" U_i (so IDO's observer also absorbs G ΔU)." if law.ido_observer_input == "commanded"
+               else " sat(U_i)."),
+            f"- **Observer initial conditions** [`law.observer_init = \"{law.observer_init}\"`]: "
+            + ("Z_Ω(0) = Ẽ_Ω(0), so μ₀(0) = 0; the differentiator starts on its input (z₀(0) = μ₀(0), "
+               "higher states 0); D̂(0) = 0 and ∫sgn(μ₁) starts at 0."
+               if law.observer_init == "consistent" else "all observer states start at 0."),
+            "- **COM** is the same law with the observer and the auxiliary system switched off "
+            "(D̂ ≡ 0, ξ ≡ 0); **IDO** switches off the auxiliary system only.",
+            "- **Which statistic the paper's tables report** is not stated: we give the max and the RMS of "
+            f"each error over the steady-state window [{w0:g}, {w1:g}] s, and the share of *all* "
+            "integration steps for saturation violations.", ""]
+
+
+def _table2(c: Context) -> list[str]:
+    header = ["Control Protocol"] + [f"Drone {i}: Consistency Error (max / RMS)" for i in c.tables]
+    rows = []
+    for name in c.names:
+        cells = [name]
+        for i in c.tables:
+            m = c.main[name].metrics.drone(i)
+            ref = paperdata.CONSISTENCY_ERROR.get(name, {}).get(i) if c.paper_cmp else None
+            text = f"**{fmt(m.consistency_error_max)}** / {fmt(m.consistency_error_rms)}"
             if ref is not None:
-                cell += f" (paper {fmt(ref)}; {_ratio_words(m.consistency_error_max, ref)})"
-            cells.append(cell)
-        add(f"| {name} | " + " | ".join(cells) + " |")
-    add("")
-    add("### Table 3 — saturation violations (% of integration steps with any |U_ik| beyond its bound)")
-    add("")
-    add("| Control Protocol | " + " | ".join(f"Drone {i}: Saturation Violations (%)" for i in tables)
-        + " | last violation (s), " + ", ".join(f"drone {i}" for i in tables) + " |")
-    add("|---" * (len(tables) + 2) + "|")
-    for name in names:
-        cells = []
-        lasts = []
-        for i in tables:
-            m = main[name].metrics.drone(i)
-            ref = paperdata.SATURATION_VIOLATION_PCT.get(name, {}).get(i) if paper_cmp else None
-            cell = f"**{fmt(m.saturation_violation_pct)}**"
-            if ref is not None:
-                cell += f" (paper {ref:g})"
-            cells.append(cell)
+                text += f" (paper {fmt(ref)}; {_ratio_words(m.consistency_error_max, ref)})"
+            cells.append(text)
+        rows.append(cells)
+    return md.table(header, rows)
+
+
+def _table3(c: Context) -> list[str]:
+    header = (["Control Protocol"] + [f"Drone {i}: Saturation Violations (%)" for i in c.tables]
+              + ["last violation (s), " + ", ".join(f"drone {i}" for i in c.tables)])
+    rows = []
+    for name in c.names:
+        cells, lasts = [name], []
+        for i in c.tables:
+            m = c.main[name].metrics.drone(i)
+            ref = paperdata.SATURATION_VIOLATION_PCT.get(name, {}).get(i) if c.paper_cmp else None
+            cells.append(f"**{fmt(m.saturation_violation_pct)}**" + (f" (paper {ref:g})" if ref is not None else ""))
             lasts.append(fmt(m.last_violation_time))
-        add(f"| {name} | " + " | ".join(cells) + " | " + ", ".join(lasts) + " |")
-    add("")
-    add("Violations in the steady-state window: "
-        + "; ".join(f"{n}: " + ", ".join(f"drone {i} {fmt(main[n].metrics.drone(i).saturation_violation_pct_window)} %"
-                                         for i in tables) for n in names) + ".")
-    add("")
+        rows.append(cells + [", ".join(lasts)])
+    return md.table(header, rows)
 
-    # ---------------------------------------------------------------- observer
-    add("### Disturbance observer")
-    add("")
-    if paper_cmp:
-        add(f"> Paper: “{paperdata.QUOTES['observer']}.”")
-        add("")
-    thr = r0.metrics.dtilde_threshold
-    add(f"Convergence time: after it, max_k |D̃_ik| = |D̂_ik − D_ik| stays below {fmt(thr)} rad/s² until the end "
-        f"(— : still above it at the end of the run). Largest |D̃_ik| over the window and, for comparison, the "
-        f"largest |D_ik| itself:")
-    add("")
-    add("| protocol | " + " | ".join(f"drone {i}: convergence time (s)" for i in tables)
-        + " | " + " | ".join(f"drone {i}: max |D̃| in window (roll, pitch, yaw)" for i in tables) + " |")
-    add("|---" * (2 * len(tables) + 1) + "|")
-    for name in names:
-        m = main[name].metrics
-        add(f"| {name} | " + " | ".join(fmt(m.drone(i).dtilde_convergence_time) for i in tables) + " | "
-            + " | ".join(", ".join(fmt(v) for v in m.drone(i).dtilde_max_window) for i in tables) + " |")
-    dmax = float(np.max(np.abs(r0.result.signal("d"))))
-    add("")
-    add(f"For reference max |D_ik| over the run is {fmt(dmax)} rad/s²: without an observer (COM) |D̃| = |D|.")
-    add("")
 
-    # ---------------------------------------------------------------- realisable
-    if real:
-        add("## Realisable Ω̇_id (`estimated`) beside the paper's `exact`")
-        add("")
-        add("`exact` uses the neighbours' true accelerations (not available on board); `estimated` uses "
-            "F_j + G_j sat(U_j) + D̂_j, which neighbour j can compute and transmit. Max over the window.")
-        add("")
-        add("| protocol | mode | " + " | ".join(f"drone {i}: tracking max (roll, pitch, yaw)" for i in tables)
-            + " | " + " | ".join(f"drone {i}: consistency max" for i in tables)
-            + " | " + " | ".join(f"drone {i}: violations %" for i in tables) + " |")
-        add("|---" * (3 * len(tables) + 2) + "|")
-        for name in names:
-            for mode, runs in (("exact", main), ("estimated", real)):
-                if name not in runs:         # a run with faults that stopped (see the Faults section)
-                    continue
-                m = runs[name].metrics
-                add(f"| {name} | {mode} | "
-                    + " | ".join(", ".join(fmt(v) for v in m.drone(i).tracking_error_max) for i in tables) + " | "
-                    + " | ".join(fmt(m.drone(i).consistency_error_max) for i in tables) + " | "
-                    + " | ".join(fmt(m.drone(i).saturation_violation_pct) for i in tables) + " |")
-        add("")
+def _paper_tables_section(c: Context) -> list[str]:
+    window = "; ".join(f"{n}: " + ", ".join(f"drone {i} {fmt(c.main[n].metrics.drone(i).saturation_violation_pct_window)} %"
+                                            for i in c.tables) for n in c.names)
+    return (["## The paper's tables, measured", "",
+             "Each cell: **our value** (paper's value; our/paper ratio). Drones as in the paper's tables.", "",
+             "### Table 1 — attitude tracking error |Θ_ik − Θ₀k| (rad), max over the window", ""]
+            + _table1(c.main, c.tables, "tracking_error_max", c.paper_cmp)
+            + ["", "RMS over the same window:", ""]
+            + _table1(c.main, c.tables, "tracking_error_rms", c.paper_cmp)
+            + ["", "### Table 2 — consistency error sqrt(Σ_j a_ij ‖Θ_i − Θ_j‖²) (rad)", ""] + _table2(c)
+            + ["", "### Table 3 — saturation violations (% of integration steps with any |U_ik| beyond its bound)", ""]
+            + _table3(c) + ["", f"Violations in the steady-state window: {window}.", ""])
 
-    # ---------------------------------------------------------------- step check
-    if checks:
-        ok = all(c.ok for c in checks)
-        add(f"## Step-size check: dt = {sc.sim.dt:g} s against dt/2 = {sc.sim.dt / 2:g} s — "
-            + ("**passed**" if ok else "**FAILED**"))
-        add("")
-        step_pp = 100.0 * sc.sim.dt / sc.sim.horizon
-        add("Tolerances, stated before the runs: relative change ≤ "
-            + ", ".join(f"{v * 100:g} % for {k}" for k, (kind, v) in STEP_TOLERANCES.items() if kind == "rel")
-            + "; absolute change ≤ "
-            + ", ".join(f"{v:g} steps' worth ({v:g} × 100 dt/T = {v * step_pp:.3g} percentage points) for {k} "
-                        f"(a violation episode's start and end are each resolved to one step)"
-                        for k, (kind, v) in STEP_TOLERANCES.items() if kind == "steps")
-            + ". Largest change over drones and axes for each metric:")
-        add("")
-        add("| protocol | metric | worst drone | dt | dt/2 | change | tolerance | ok |")
-        add("|---|---|---|---|---|---|---|---|")
-        for name in names:
-            for metric in STEP_TOLERANCES:
-                rows = [c for c in checks if c.protocol == name and c.metric == metric]
-                if not rows:                 # a run with faults that stopped at one of the steps
-                    continue
-                c = max(rows, key=lambda r: r.change / r.tolerance)
-                ch = f"{c.change * 100:.3g} %" if c.kind == "rel" else f"{c.change:.3g} pp"
-                tol = f"{c.tolerance * 100:g} %" if c.kind == "rel" else f"{c.tolerance:.3g} pp"
-                add(f"| {name} | {metric} | {c.drone} | {fmt(c.coarse, 4)} | {fmt(c.fine, 4)} | {ch} | {tol} | "
-                    + ("yes" if c.ok else "**no**") + " |")
-        add("")
 
-    # ---------------------------------------------------------------- all drones
-    add("## All drones (mode `exact`)")
-    add("")
-    add("| protocol | drone | tracking max (r, p, y) | tracking RMS (r, p, y) | consistency max / RMS | "
-        "violations % (whole run / window) | last violation (s) | max commanded |U| (r, p, y) N·m |")
-    add("|---|---|---|---|---|---|---|---|")
-    for name in names:
-        for m in main[name].metrics.drones:
-            add(f"| {name} | {m.drone} | {', '.join(fmt(v) for v in m.tracking_error_max)} | "
-                f"{', '.join(fmt(v) for v in m.tracking_error_rms)} | {fmt(m.consistency_error_max)} / "
-                f"{fmt(m.consistency_error_rms)} | {fmt(m.saturation_violation_pct)} / "
-                f"{fmt(m.saturation_violation_pct_window)} | {fmt(m.last_violation_time)} | "
-                f"{', '.join(fmt(v) for v in m.u_cmd_max)} |")
-    add("")
+def _observer_section(c: Context) -> list[str]:
+    L = ["### Disturbance observer", ""]
+    if c.paper_cmp:
+        L += [f"> Paper: “{md.quote(paperdata.QUOTES['observer'])}.”", ""]
+    thr = c.first.metrics.dtilde_threshold
+    L += [f"Convergence time: after it, max_k |D̃_ik| = |D̂_ik − D_ik| stays below {fmt(thr)} rad/s² until the end "
+          f"(— : still above it at the end of the run). Largest |D̃_ik| over the window and, for comparison, the "
+          f"largest |D_ik| itself:", ""]
+    header = (["protocol"] + [f"drone {i}: convergence time (s)" for i in c.tables]
+              + [f"drone {i}: max |D̃| in window (roll, pitch, yaw)" for i in c.tables])
+    rows = []
+    for name in c.names:
+        m = c.main[name].metrics
+        rows.append([name] + [fmt(m.drone(i).dtilde_convergence_time) for i in c.tables]
+                    + [", ".join(fmt(v) for v in m.drone(i).dtilde_max_window) for i in c.tables])
+    dmax = float(np.max(np.abs(c.first.result.signal("d"))))
+    return L + md.table(header, rows) + [
+        "", f"For reference max |D_ik| over the run is {fmt(dmax)} rad/s²: without an observer (COM) |D̃| = |D|.", ""]
 
-    # ---------------------------------------------------------------- audit
-    if audit is not None:
-        from .audit_md import section
 
-        L += section(audit)
+def _realisable_section(c: Context) -> list[str]:
+    if not c.real:
+        return []
+    t = c.tables
+    header = (["protocol", "mode"] + [f"drone {i}: tracking max (roll, pitch, yaw)" for i in t]
+              + [f"drone {i}: consistency max" for i in t] + [f"drone {i}: violations %" for i in t])
+    rows = []
+    for name in c.names:
+        for mode, runs in (("exact", c.main), ("estimated", c.real)):
+            if name not in runs:             # a run with faults that stopped (see the Faults section)
+                continue
+            m = runs[name].metrics
+            rows.append([name, mode] + [", ".join(fmt(v) for v in m.drone(i).tracking_error_max) for i in t]
+                        + [fmt(m.drone(i).consistency_error_max) for i in t]
+                        + [fmt(m.drone(i).saturation_violation_pct) for i in t])
+    return (["## Realisable Ω̇_id (`estimated`) beside the paper's `exact`", "",
+             "`exact` uses the neighbours' true accelerations (not available on board); `estimated` uses "
+             "F_j + G_j sat(U_j) + D̂_j, which neighbour j can compute and transmit. Max over the window.", ""]
+            + md.table(header, rows) + [""])
 
-    # ---------------------------------------------------------------- figures
-    add("## Figures")
-    add("")
+
+def _step_check_section(c: Context) -> list[str]:
+    if not c.checks:
+        return []
+    sc = c.sc
+    ok = all(x.ok for x in c.checks)
+    step_pp = 100.0 * sc.sim.dt / sc.sim.horizon
+    rows = []
+    for name in c.names:
+        for metric in STEP_TOLERANCES:
+            found = [x for x in c.checks if x.protocol == name and x.metric == metric]
+            if not found:                    # a run with faults that stopped at one of the steps
+                continue
+            w = max(found, key=lambda r: r.change / r.tolerance)
+            ch = f"{w.change * 100:.3g} %" if w.kind == "rel" else f"{w.change:.3g} pp"
+            tol = f"{w.tolerance * 100:g} %" if w.kind == "rel" else f"{w.tolerance:.3g} pp"
+            rows.append([name, metric, w.drone, fmt(w.coarse, 4), fmt(w.fine, 4), ch, tol,
+                         "yes" if w.ok else "**no**"])
+    return ([f"## Step-size check: dt = {sc.sim.dt:g} s against dt/2 = {sc.sim.dt / 2:g} s — "
+             + ("**passed**" if ok else "**FAILED**"), "",
+             "Tolerances, stated before the runs: relative change ≤ "
+             + ", ".join(f"{v * 100:g} % for {k}" for k, (kind, v) in STEP_TOLERANCES.items() if kind == "rel")
+             + "; absolute change ≤ "
+             + ", ".join(f"{v:g} steps' worth ({v:g} × 100 dt/T = {v * step_pp:.3g} percentage points) for {k} "
+                         f"(a violation episode's start and end are each resolved to one step)"
+                         for k, (kind, v) in STEP_TOLERANCES.items() if kind == "steps")
+             + ". Largest change over drones and axes for each metric:", ""]
+            + md.table(("protocol", "metric", "worst drone", "dt", "dt/2", "change", "tolerance", "ok"), rows)
+            + [""])
+
+
+def _all_drones_section(c: Context) -> list[str]:
+    header = ("protocol", "drone", "tracking max (r, p, y)", "tracking RMS (r, p, y)", "consistency max / RMS",
+              "violations % (whole run / window)", "last violation (s)", "max commanded |U| (r, p, y) N·m")
+    rows = [[name, m.drone, ", ".join(fmt(v) for v in m.tracking_error_max),
+             ", ".join(fmt(v) for v in m.tracking_error_rms),
+             f"{fmt(m.consistency_error_max)} / {fmt(m.consistency_error_rms)}",
+             f"{fmt(m.saturation_violation_pct)} / {fmt(m.saturation_violation_pct_window)}",
+             fmt(m.last_violation_time), ", ".join(fmt(v) for v in m.u_cmd_max)]
+            for name in c.names for m in c.main[name].metrics.drones]
+    return ["## All drones (mode `exact`)", ""] + md.table(header, rows) + [""]
+
+
+def _audit_section(c: Context) -> list[str]:
+    if c.audit is None:
+        return []
+    from .audit_md import section
+
+    return section(c.audit)
+
+
+def _figures_section(c: Context) -> list[str]:
+    t = c.tables
     captions = {
         "attitude.png": "Attitude of each drone against the leader Θ₀ (mode `exact`).",
-        "tracking_error.png": f"Tracking error |Θ_ik − Θ₀k| on a log scale, drones {', '.join(map(str, tables))}; "
+        "tracking_error.png": f"Tracking error |Θ_ik − Θ₀k| on a log scale, drones {', '.join(map(str, t))}; "
                               "grey: the steady-state window.",
         "torques_drone1.png": "Commanded U and applied sat(U) of drone 1 (pinned to the leader), roll and yaw, "
                               "with the bounds; right: the first 0.1 s, where the violations happen.",
-        f"torques_drone{tables[0]}.png": f"The same for drone {tables[0]}.",
-        "disturbance.png": f"D̂ against D for drone {tables[0]}, protocols with an observer.",
+        f"torques_drone{t[0]}.png": f"The same for drone {t[0]}.",
+        "disturbance.png": f"D̂ against D for drone {t[0]}, protocols with an observer.",
     }
-    for f in figs:
-        add(f"![{captions.get(f.name, f.name)}]({f.name})")
-        add("")
-        add(f"*{captions.get(f.name, f.name)}*")
-        add("")
+    L = ["## Figures", ""]
+    for f in c.figs:
+        caption = captions.get(f.name, f.name)
+        L += [f"![{caption}]({f.name})", "", f"*{caption}*", ""]
+    return L
 
-    # ---------------------------------------------------------------- definitions
-    add("## Metric definitions")
-    add("")
-    add("All metrics are accumulated at **every integration step** inside the simulation (not from "
-        f"the stored samples, which are kept every {sc.sim.sample_every} steps):")
-    add("")
-    add(f"- tracking error e_ik(t) = |Θ_ik(t) − Θ₀k(t)| (rad): max and RMS over the window [{w0:g}, {w1:g}] s;")
-    add("- consistency error s_i(t) = sqrt(Σ_j a_ij ‖Θ_i(t) − Θ_j(t)‖²) (rad): max and RMS over the window "
-        "(0 for a drone that receives from no follower, e.g. drone 1 here);")
-    add("- saturation violations: share of integration steps in which any commanded |U_ik| is outside its "
-        "bounds (strictly), and the start time of the last such step;")
-    add(f"- disturbance estimation error D̃ = D̂ − D (D̂ ≡ 0 without an observer); convergence time: end of the "
-        f"last stored interval in which max_k |D̃_ik| exceeded {fmt(thr)} rad/s².")
-    add("")
-    add("## Reproduce")
-    add("")
-    add("```")
-    add(f"symform scenario show {sc.name} > scenario.toml   # this scenario, as TOML")
-    add("symform report                                   # this report")
-    add("symform simulate --config scenario.toml --out out/   # traces as npz + JSON + CSV")
-    add("```")
-    add("")
-    return "\n".join(L)
+
+def _definitions_section(c: Context) -> list[str]:
+    w0, w1 = c.window
+    thr = c.first.metrics.dtilde_threshold
+    return ["## Metric definitions", "",
+            "All metrics are accumulated at **every integration step** inside the simulation (not from "
+            f"the stored samples, which are kept every {c.sc.sim.sample_every} steps):", "",
+            f"- tracking error e_ik(t) = |Θ_ik(t) − Θ₀k(t)| (rad): max and RMS over the window [{w0:g}, {w1:g}] s;",
+            "- consistency error s_i(t) = sqrt(Σ_j a_ij ‖Θ_i(t) − Θ_j(t)‖²) (rad): max and RMS over the window "
+            "(0 for a drone that receives from no follower, e.g. drone 1 here);",
+            "- saturation violations: share of integration steps in which any commanded |U_ik| is outside its "
+            "bounds (strictly), and the start time of the last such step;",
+            f"- disturbance estimation error D̃ = D̂ − D (D̂ ≡ 0 without an observer); convergence time: end of the "
+            f"last stored interval in which max_k |D̃_ik| exceeded {fmt(thr)} rad/s².", ""]
+
+
+def _reproduce_section(c: Context) -> list[str]:
+    return ["## Reproduce", "", "```",
+            f"symform scenario show {c.sc.name} > scenario.toml   # this scenario, as TOML",
+            "symform report                                   # this report",
+            "symform simulate --scenario scenario.toml --out out/   # traces as npz + JSON + CSV",
+            "```", ""]
+
+
+#: The report's sections in order: each takes the :class:`Context` and returns Markdown lines
+#: (empty when it does not apply). A new section is one function and one entry here; its tables
+#: go through :func:`symform.report.md.table` and its quotes of the paper through ``md.quote``.
+SECTIONS: list[Callable[[Context], list[str]]] = [
+    _header, _summary_section, _faults_section, _scenario_section, _choices_section, _paper_tables_section,
+    _observer_section, _realisable_section, _step_check_section, _all_drones_section, _audit_section,
+    _figures_section, _definitions_section, _reproduce_section,
+]
+
+
+def _markdown(c: Context) -> str:
+    return "\n".join(line for section in SECTIONS for line in section(c))
 
 
 def _audit_summary(audit) -> list[str]:
@@ -523,10 +557,10 @@ def _loop_words(runs) -> str:
 
 
 def _table1(runs, tables, metric, paper_cmp) -> list[str]:
-    out = ["| Control Protocol | " + " | ".join(f"Drone {i}: {ax.capitalize()} Error" for i in tables for ax in AXES) + " |",
-           "|---" * (3 * len(tables) + 1) + "|"]
+    header = ["Control Protocol"] + [f"Drone {i}: {ax.capitalize()} Error" for i in tables for ax in AXES]
+    rows = []
     for name, run in runs.items():
-        cells = []
+        cells = [name]
         for i in tables:
             m = getattr(run.metrics.drone(i), metric)
             ref = paperdata.TRACKING_ERROR.get(name, {}).get(i) if paper_cmp else None
@@ -535,8 +569,8 @@ def _table1(runs, tables, metric, paper_cmp) -> list[str]:
                 if ref is not None:
                     cell += f" ({fmt(ref[k])}; ×{m[k] / ref[k]:.2g})"
                 cells.append(cell)
-        out.append(f"| {name} | " + " | ".join(cells) + " |")
-    return out
+        rows.append(cells)
+    return md.table(header, rows)
 
 
 def _summary(sc, main, fine, real, checks, tables, paper_cmp) -> list[str]:
@@ -564,7 +598,7 @@ def _summary(sc, main, fine, real, checks, tables, paper_cmp) -> list[str]:
             out.append(
                 f"**SIDO's commanded torque does exceed its bounds** ({', '.join(fmt(v) for v in sido_v)} % of the steps "
                 f"for drones {', '.join(map(str, tables))}, the last at t = {fmt(max(x for x in last if x is not None))} s): "
-                f"the paper's 0.0 % and “{paperdata.QUOTES['bounds']}” do not hold for the commanded torque. "
+                f"the paper's 0.0 % and “{md.quote(paperdata.QUOTES['bounds'])}” do not hold for the commanded torque. "
                 f"The auxiliary system does not limit U; it only shapes the errors. Drone 1 (pinned) commands up to "
                 f"{max(main['SIDO'].metrics.drone(1).u_cmd_max[k] / sc.drones[0].u_upper[k] for k in range(3)):.3g}× "
                 f"its bound at the start.")
