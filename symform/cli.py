@@ -1,34 +1,54 @@
 """The ``symform`` command: a thin layer over the public API.
 
-    symform report [--scenario paper|FILE.toml] [--out DIR]
-    symform simulate --config FILE.toml [--protocol NAME ...] [--omega-dot MODE] [--out DIR] [--csv]
-    symform scenario show paper|FILE.toml
+    symform report [--scenario paper|FILE.toml] [--out DIR] [--strict] [--force]
+    symform simulate --scenario FILE.toml [--protocol NAME ...] [--omega-dot MODE] [--out DIR] [--csv] [--force]
+    symform scenario show [--resolved] paper|FILE.toml
     symform scenario list
+    symform verify | codegen ...   (registered by their subsystems)
 
-Errors in the user's input print one clear message and exit with status 2; nothing already
-written is removed. A run that diverges or leaves its envelope (``[simulation] envelope``)
-prints why, keeps what it computed (``..._partial.npz/json``) and the command exits with
-status 1. Ctrl-C exits with status 130 and lists the files of the runs that had finished:
-each run is saved as soon as it finishes, and every file is written atomically.
+Exit status, the same for every subcommand (:data:`EXIT_STATUS`, printed in every ``--help``):
+0 the command ran, including checks that found failures (a summary line says so; ``--strict``
+makes them exit 1); 1 it failed while running (a run diverged or left its envelope, a file
+could not be written: the message names the path); 2 bad input (a scenario field, an option, a
+path: the message names it, what was expected and what was received), before anything runs;
+130 interrupted (Ctrl-C): each run is saved as soon as it finishes, also when Ctrl-C comes
+while it is being saved, and the files of the finished runs are listed. Every file is written
+atomically; nothing already written is removed.
 """
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import re
+import shutil
 import sys
 import time
 import warnings
 from pathlib import Path
 
+from .console import say as _say
+from .console import warn as _warn
 from .errors import StabilityWarning, SymformError
 from .fileio import write_text
 
-__all__ = ["main"]
+__all__ = ["main", "build_parser", "EXIT_STATUS"]
+
+#: The exit-status convention of every subcommand (the epilog of every ``--help``).
+EXIT_STATUS = """exit status:
+  0    the command ran (also when its checks found failures: a summary line says so; --strict changes that)
+  1    it failed while running (a run diverged or left its envelope, a file could not be written),
+       or --strict was given and a check failed
+  2    bad input (a scenario field, an option, a path); the message names it, before anything runs
+  130  interrupted (Ctrl-C); runs that had finished are saved and listed"""
 
 
-def _say(msg: str) -> None:
-    print(msg, flush=True)
+class _WriteFailed(Exception):
+    """An OSError while writing results, with what was saved and what was not (for the message)."""
+
+    def __init__(self, exc: OSError, path, saved: list, unsaved: list, needed: int | None = None):
+        super().__init__(str(exc))
+        self.exc, self.path, self.saved, self.unsaved, self.needed = exc, path, saved, unsaved, needed
 
 
 def _file_stem(text: str) -> str:
@@ -36,52 +56,109 @@ def _file_stem(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_-]+", "_", text).strip("_") or "scenario"
 
 
-def _cmd_report(args) -> int:
+def _out_dir(value: str | None, default: Path) -> Path:
+    """``--out`` as a directory, created; a bad value is bad input (exit 2) that names the option."""
+    out = Path(value) if value else default
+    if out.exists() and not out.is_dir():
+        raise SymformError(f"--out: expected a directory (created when missing), received the existing file {out}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SymformError(f"--out: expected a directory that can be created, received {out} "
+                           f"({exc.strerror or exc})") from None
+    return out
+
+
+def _load(name: str, command: str):
+    """The scenario, and a note listing the fields a file leaves to the paper scenario's defaults."""
     from . import scenario as scn
+
+    sc = scn.load(name)
+    taken = scn.defaults_taken(name)
+    if taken:
+        _warn(f"symform {command}: note: {name} does not set {', '.join(taken)}; "
+              f"they take the paper scenario's values (symform scenario show --resolved {name})")
+    return sc
+
+
+def _budget(sc, runs: int, args, command: str, dt: float | None = None):
+    """Refuse (exit 2) what would not fit, before anything is built; say long estimates."""
+    from . import budget, native
+    from .simulate import resolve_backend
+
+    backend = "vm" if resolve_backend(None) == "vm" or not native.available() else "native"
+    e = budget.check(sc, runs, dt=dt, backend=backend, force=getattr(args, "force", False),
+                     where=f"scenario {sc.name!r}")
+    if e.seconds > budget.ANNOUNCE_SECONDS or e.bytes > budget.LIMIT_BYTES / 8:
+        _say(f"symform {command}: estimate: {e.words()}")
+    return e
+
+
+# ---------------------------------------------------------------------- report
+def _cmd_report(args) -> int:
     from .report import paper as report
 
-    sc = scn.load(args.scenario)
-    out = Path(args.out) if args.out else Path("reports") / _file_stem(sc.name)
-    report.build(sc, out, progress=_say, realisable=not args.no_realisable,
-                 step_check_runs=not args.no_step_check)
+    sc = _load(args.scenario, "report")
+    runs = len(sc.protocols) * (1 + (not args.no_realisable)) + len(sc.protocols) * 2 * (not args.no_step_check)
+    _budget(sc, runs, args, "report")
+    out = _out_dir(args.out, Path("reports") / _file_stem(sc.name))
+    files = report.build(sc, out, progress=_say, realisable=not args.no_realisable,
+                         step_check_runs=not args.no_step_check)
+    if files.failed_checks:
+        _say(f"symform report: {len(files.failed_checks)} check(s) found failures: "
+             + "; ".join(files.failed_checks) + (" (--strict: exit 1)" if args.strict else
+                                                  " (the report says so; --strict makes this exit 1)"))
+        return 1 if args.strict else 0
+    _say("symform report: every check of the report passed")
     return 0
 
 
+# ---------------------------------------------------------------------- simulate
 def _cmd_simulate(args) -> int:
-    from . import scenario as scn
     from .study import RunsInterrupted, run_protocols
 
-    sc = scn.load(args.config)
+    sc = _load(args.scenario, "simulate")
     names = args.protocol or [c.name for c in sc.protocols]
     for name in names:
         sc.protocol(name)  # validates the name before anything runs
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    est = _budget(sc, len(names), args, "simulate")
+    out = _out_dir(args.out, Path("out"))
+    if args.csv and est.csv_bytes() > 50 * 2**20:
+        from .budget import human_bytes
+
+        _say(f"symform simulate: --csv: about {human_bytes(est.csv_bytes())} of CSV per run "
+             f"({est.samples:.4g} rows x {est.values_per_sample} columns) will be written to {out}")
     _say(f"simulating scenario {sc.name!r}: {', '.join(names)} ({sc.sim.steps} steps each)")
     kept: list[str] = []
+    saved: list[str] = []
     failed: list[str] = []
+    writing: list = [None]
 
     def stem_of(name: str, mode: str) -> Path:
         return out / _file_stem(f"{sc.name}_{name}_{mode}")
 
     def save(run) -> None:                 # each run as soon as it finishes (Ctrl-C keeps them)
         stem = stem_of(run.protocol, run.omega_dot)
+        writing[0] = stem.with_suffix(".npz")
         npz, js = run.result.save(stem)
         files = [str(npz), str(js)]
         if args.csv:
-            files.append(str(run.result.to_csv(stem.with_name(stem.name + ".csv"))))
-        mpath = stem.with_name(stem.name + "_metrics.json")
+            writing[0] = stem.with_name(stem.name + ".csv")
+            files.append(str(run.result.to_csv(writing[0])))
+        mpath = writing[0] = stem.with_name(stem.name + "_metrics.json")
         write_text(mpath, json.dumps(run.metrics.to_dict(), indent=1) + "\n")
         files.append(str(mpath))
         kept.extend(files)
+        saved.append(run.protocol)
         _say(f"  wrote {', '.join(files)}")
 
     def failure(name: str, exc) -> None:   # a diverged run: say why, keep what it computed
         failed.append(name)
-        print(f"symform simulate: error: {name}: {exc}", file=sys.stderr, flush=True)
+        _warn(f"symform simulate: error: {name}: {exc}")
         if getattr(exc, "result", None) is not None:
             mode = exc.result.meta.get("law", {}).get("omega_dot", args.omega_dot or sc.law.omega_dot)
             stem = stem_of(name, mode)
+            writing[0] = stem.with_name(stem.name + "_partial.npz")
             npz, js = exc.result.save(stem.with_name(stem.name + "_partial"))
             kept.extend([str(npz), str(js)])
             _say(f"  wrote what {name} computed before it stopped: {npz}, {js}")
@@ -91,47 +168,90 @@ def _cmd_simulate(args) -> int:
     except RunsInterrupted as exc:
         exc.kept = list(kept)
         raise
+    except OSError as exc:
+        unsaved = [n for n in names if n not in saved and n not in failed]
+        per_run = est.bytes_per_run + (est.csv_bytes() if args.csv else 0)
+        raise _WriteFailed(exc, exc.filename or writing[0], saved, unsaved, per_run * len(unsaved)) from exc
+    if failed:
+        _warn(f"symform simulate: {len(failed)} run(s) failed while running: {', '.join(failed)} "
+              f"(what they computed is kept as *_partial files)")
     return 1 if failed else 0
 
 
-def _cmd_scenario(args) -> int:
+# ---------------------------------------------------------------------- scenario
+def _cmd_scenario_list(args) -> int:
     from . import scenario as scn
 
-    if args.action == "list":
-        for name, make in scn.BUILTIN.items():
-            _say(f"{name}: {make().description}")
-        return 0
+    for name, make in scn.BUILTIN.items():
+        _say(f"{name}: {make().description}")
+    return 0
+
+
+def _cmd_scenario_show(args) -> int:
+    from . import scenario as scn
+
     if not args.name:
         raise SymformError("scenario show: expected a built-in name (" + ", ".join(scn.BUILTIN)
                            + ") or a TOML file, received nothing")
-    sys.stdout.write(scn.load(args.name).to_toml())
+    sc = scn.load(args.name)
+    text = sc.to_toml()
+    if args.resolved:
+        taken = scn.defaults_taken(args.name)
+        text = scn.annotate_defaults(text, taken, args.name)
+        if taken:
+            text = (f"# {len(taken)} value(s) not set in {args.name} take the paper scenario's values (marked)\n"
+                    + text)
+    sys.stdout.write(text)
     return 0
+
+
+# ---------------------------------------------------------------------- parser
+def _subparser(sub, name: str, help: str, description: str):
+    return sub.add_parser(name, help=help, description=description, epilog=EXIT_STATUS,
+                          formatter_class=argparse.RawDescriptionHelpFormatter)
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="symform", description="Distributed attitude control of quadrotor "
-                                "formations: simulate, verify and report, built symbolically once.")
-    sub = p.add_subparsers(dest="command", required=True)
+                                "formations: simulate, verify and report, built symbolically once.",
+                                epilog=EXIT_STATUS, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    r = sub.add_parser("report", help="run the paper comparison and write reports/<scenario>/")
+    r = _subparser(sub, "report", "run the paper comparison and write reports/<scenario>/",
+                   "Run every protocol of the scenario (Omega_id' 'exact' as the paper's analysis, the same at "
+                   "dt/2, and the realisable 'estimated' mode), audit the paper's derivation, and write "
+                   "report.md, report.html, metrics.json, verification.json and the figures.")
     r.add_argument("--scenario", default="paper", help="built-in name or TOML file (default: paper)")
     r.add_argument("--out", help="output directory (default: reports/<scenario name>)")
     r.add_argument("--no-realisable", action="store_true", help="skip the 'estimated' Omega_id' runs")
     r.add_argument("--no-step-check", action="store_true", help="skip the dt/2 runs")
+    r.add_argument("--strict", action="store_true",
+                   help="exit 1 when a check fails (the step-size check, a required claim of the audit)")
+    r.add_argument("--force", action="store_true", help="run even beyond the size and time limits (symform.budget)")
     r.set_defaults(func=_cmd_report)
 
-    s = sub.add_parser("simulate", help="simulate a scenario and save the traces")
-    s.add_argument("--config", required=True, help="scenario TOML file (or a built-in name)")
+    s = _subparser(sub, "simulate", "simulate a scenario and save the traces",
+                   "Simulate each protocol of a scenario and save its traces (npz + JSON, optionally CSV) and "
+                   "metrics, each run as soon as it finishes.")
+    s.add_argument("--scenario", "--config", dest="scenario", required=True,
+                   help="scenario TOML file or a built-in name (--config is the old name)")
     s.add_argument("--protocol", action="append", help="protocol to run (repeatable; default: all)")
     s.add_argument("--omega-dot", choices=["exact", "estimated", "none"], help="override the Omega_id' mode")
     s.add_argument("--out", default="out", help="output directory (default: out)")
-    s.add_argument("--csv", action="store_true", help="also write CSV")
+    s.add_argument("--csv", action="store_true", help="also write CSV (columns named by signal, with units)")
+    s.add_argument("--force", action="store_true", help="run even beyond the size and time limits (symform.budget)")
     s.set_defaults(func=_cmd_simulate)
 
-    c = sub.add_parser("scenario", help="show or list scenarios")
-    c.add_argument("action", choices=["show", "list"])
-    c.add_argument("name", nargs="?", help="built-in name or TOML file")
-    c.set_defaults(func=_cmd_scenario)
+    c = _subparser(sub, "scenario", "show or list scenarios", "Show a scenario as TOML, or list the built-in ones.")
+    csub = c.add_subparsers(dest="action", required=True, metavar="ACTION")
+    show = _subparser(csub, "show", "print a scenario as TOML (every field, defaults included)",
+                      "Print a built-in scenario or a TOML file as the complete TOML symform uses. With --resolved "
+                      "every value the file does not set is marked: it takes the paper scenario's value.")
+    show.add_argument("name", nargs="?", help="built-in name (symform scenario list) or TOML file")
+    show.add_argument("--resolved", action="store_true", help="mark the values taken from the paper scenario")
+    show.set_defaults(func=_cmd_scenario_show)
+    lst = _subparser(csub, "list", "list the built-in scenarios", "List the built-in scenarios and what they are.")
+    lst.set_defaults(func=_cmd_scenario_list)
 
     # subcommands that live with their subsystem (verify, codegen): each module has register(sub)
     import importlib
@@ -144,6 +264,9 @@ def build_parser() -> argparse.ArgumentParser:
                 raise                    # a broken module must not hide behind a missing one
             continue
         module.register(sub)
+    for parser in sub.choices.values():  # one exit-status convention, in every --help
+        parser.epilog = EXIT_STATUS
+        parser.formatter_class = argparse.RawDescriptionHelpFormatter
     return p
 
 
@@ -152,8 +275,7 @@ EXTENSIONS = ("symform.verify.cli", "symform.codegen.cli")
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the ``symform`` command; returns the exit status (0; 1 when a run diverged or left its envelope;
-    2 for bad input; 130 when interrupted).
+    """Run the ``symform`` command; returns the exit status (:data:`EXIT_STATUS`).
 
     Parameters
     ----------
@@ -163,6 +285,8 @@ def main(argv: list[str] | None = None) -> int:
     Returns
     -------
     int
+        0 ran; 1 failed while running (or ``--strict`` and a check failed); 2 bad input;
+        130 interrupted.
     """
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -173,38 +297,69 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _show_warning(command: str, default):
-    """A ``warnings.showwarning`` printing symform's own warnings as one line, without a source line."""
+    """A ``warnings.showwarning`` printing symform's own warnings as one line, once, without a source line."""
     from .faults import UnreachableWarning
 
+    seen: set = set()
+
     def show(message, category, filename, lineno, file=None, line=None):
-        if issubclass(category, (StabilityWarning, UnreachableWarning)):
-            print(f"symform {command}: warning: {message}", file=sys.stderr, flush=True)
+        if issubclass(category, (StabilityWarning, UnreachableWarning)) or category.__module__.startswith("symform"):
+            text = f"symform {command}: warning: {message}"
+            if text not in seen:         # a scenario re-validated (a copy per stage) warns again: say it once
+                seen.add(text)
+                _warn(text)
         else:
             default(message, category, filename, lineno, file, line)
     return show
+
+
+def _write_failed_words(command: str, exc: OSError, path, saved=(), unsaved=(), needed=None) -> list[str]:
+    from .budget import human_bytes
+
+    where = exc.filename or path
+    lines = [f"symform {command}: error: could not write {where or 'a result file'}: {exc.strerror or exc}"]
+    if exc.errno == errno.ENOSPC and where is not None:
+        try:
+            free = shutil.disk_usage(Path(where).parent).free
+        except OSError:
+            free = None
+        if needed:
+            lines.append(f"symform {command}: the file system is full: about {human_bytes(needed)} more is needed for "
+                         f"the runs not saved" + (f" ({human_bytes(free)} free now)" if free is not None else ""))
+        else:
+            lines.append(f"symform {command}: the file system is full"
+                         + (f" ({human_bytes(free)} free now)" if free is not None else ""))
+    if saved or unsaved:
+        lines.append(f"symform {command}: saved: {', '.join(saved) or 'none'}; not saved: {', '.join(unsaved) or 'none'}")
+    return lines
 
 
 def _run(args, t0: float) -> int:
     try:
         return int(args.func(args) or 0)
     except SymformError as exc:
-        print(f"symform {args.command}: error: {exc}", file=sys.stderr)
+        _warn(f"symform {args.command}: error: {exc}")
         return 2
-    except OSError as exc:  # e.g. --out names an existing file, or a directory that cannot be written
-        print(f"symform {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+    except _WriteFailed as exc:
+        for line in _write_failed_words(args.command, exc.exc, exc.path, exc.saved, exc.unsaved, exc.needed):
+            _warn(line)
+        return 1
+    except OSError as exc:               # a file that could not be written while running (bad paths exit 2 earlier)
+        for line in _write_failed_words(args.command, exc, getattr(args, "out", None)):
+            _warn(line)
+        return 1
     except KeyboardInterrupt as exc:
         kept = list(getattr(exc, "kept", []) or [])
         finished = list(getattr(exc, "finished", {}) or {})
-        print(f"symform {args.command}: interrupted after {time.perf_counter() - t0:.0f} s; "
+        _warn(f"symform {args.command}: interrupted after {time.perf_counter() - t0:.0f} s; "
               "files written before the interruption are complete and kept (every file is written to a "
-              "temporary name and renamed into place)", file=sys.stderr)
+              "temporary name and renamed into place)")
         if finished:
-            print(f"symform {args.command}: runs that finished: {', '.join(finished)}", file=sys.stderr)
+            _warn(f"symform {args.command}: runs that finished: {', '.join(finished)}")
         for path in kept:
-            print(f"symform {args.command}: kept {path}", file=sys.stderr)
+            _warn(f"symform {args.command}: kept {path}")
         if not kept:
-            print(f"symform {args.command}: no file was written by this command", file=sys.stderr)
+            _warn(f"symform {args.command}: no file was written by this command")
         return 130
 
 

@@ -853,3 +853,55 @@ def dumps(sc: Scenario) -> str:
         lines.append("# faults in flight (symform.faults): one [[faults]] table per fault")
         lines += faults_mod.to_toml(sc.faults, _toml_value)[1:]
     return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------- defaults a file leaves out
+#: Keys whose absence is not a default taken from the paper (a file's name is its stem).
+_NOT_DEFAULTS = {"name", "description", "notes"}
+
+
+def defaults_taken(path: str | Path) -> list[str]:
+    """The dotted keys a scenario file does not set, so that they take the paper scenario's values.
+
+    ``[]`` for a built-in name, and for a file :func:`load` would refuse (it says why). A
+    ``[graph]`` table is all or nothing (``graph`` when absent); ``[[faults]]`` default to none
+    and are not listed.
+    """
+    if str(path) in BUILTIN:
+        return []
+    try:
+        doc = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return []
+    reference = tomllib.loads(dumps(paper()))
+    out = []
+    for key, value in reference.items():
+        if key in _NOT_DEFAULTS:
+            continue
+        if not isinstance(value, dict):
+            if key not in doc:
+                out.append(key)
+        elif key == "graph":
+            if key not in doc:
+                out.append(key)
+        else:
+            given = doc.get(key, {})
+            out += [f"{key}.{k}" for k in value if not (isinstance(given, dict) and k in given)]
+    return out
+
+
+def annotate_defaults(toml_text: str, taken: list[str], source: str) -> str:
+    """``toml_text`` (from :func:`dumps`) with a comment on every line whose value is a default of ``taken``."""
+    taken = set(taken)
+    note = f"  # not in {source}: the paper scenario's value"
+    table, out = "", []
+    for line in toml_text.splitlines():
+        m = re.match(r"^\[([^\]]+)\]\s*$", line)
+        if m:
+            table = m.group(1)
+            out.append(line + (note if table in taken else ""))
+            continue
+        k = re.match(r"^([A-Za-z0-9_]+)\s*=", line)
+        dotted = (f"{table}.{k.group(1)}" if table else k.group(1)) if k else None
+        out.append(line + (note if dotted in taken else ""))
+    return "\n".join(out) + "\n"

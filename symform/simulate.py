@@ -36,6 +36,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import threading
 import time as _time
 import warnings
@@ -1030,21 +1031,38 @@ class SimulationResult:
                    signal_layout=FormationLayout.from_dict(doc["signal_layout"]), meta=doc["meta"], **arrays)
 
     def to_csv(self, path: str | Path, what: str = "all") -> Path:
-        """Write a CSV with a ``time`` column and one column per label (``what``: states, signals, all)."""
+        """Write a CSV with a ``time`` column and one column per label (``what``: states, signals, all).
+
+        Column names carry their units: ``time [s]``, ``theta[1].roll [rad]`` (none when
+        dimensionless). With ``all``, a signal that is also a state (``d_hat``, ``xi_theta``,
+        ``xi_omega``: the same values) appears once, as the state.
+        """
         if what not in ("states", "signals", "all"):
             raise ParameterError(f"what: expected 'states', 'signals' or 'all', received {what!r}")
-        cols, labels = [self.time[:, None]], ["time"]
-        if what in ("states", "all"):
+        cols, labels = [self.time[:, None]], ["time [s]"]
+        states = self.layout.labels() if what in ("states", "all") else []
+        if states:
             cols.append(self.x)
-            labels += self.layout.labels()
+            labels += _with_units(self.layout, states)
         if what in ("signals", "all"):
-            cols.append(self.signals)
-            labels += ["sig:" + s if what == "all" and s in labels else s for s in self.signal_layout.labels()]
+            keep = [k for k, s in enumerate(self.signal_layout.labels()) if s not in states]
+            cols.append(self.signals[:, keep])
+            labels += _with_units(self.signal_layout, [self.signal_layout.labels()[k] for k in keep])
         from .fileio import atomic_write
 
         table = np.hstack(cols)
         return atomic_write(Path(path), lambda fh: np.savetxt(fh, table, delimiter=",", header=",".join(labels),
                                                               comments="", fmt="%.17g"))
+
+
+def _with_units(layout, labels: list[str]) -> list[str]:
+    """``theta[1].roll`` -> ``theta[1].roll [rad]`` from the layout's field units (CSV headers)."""
+    units = {f.name: f.unit for block in (layout.block, layout.shared) if block is not None for f in block.fields}
+    out = []
+    for label in labels:
+        unit = units.get(re.split(r"[\[.]", label, maxsplit=1)[0], "")
+        out.append(f"{label} [{unit}]" if unit else label)
+    return out
 
 
 def _paths(path) -> tuple[Path, Path]:

@@ -96,11 +96,18 @@ def check_simulate_outputs(out_dir: Path, stem: str, protocol: str, csv: bool):
     assert np.all(res.state("theta")[-1] > 0)
     if csv:
         header = (out_dir / f"{stem}.csv").read_text().splitlines()[0].split(",")
-        assert header[:3] == ["time", "theta[1].roll", "theta[1].pitch"]
-        assert header[1:1 + res.layout.size] == res.layout.labels()
+        assert header[:3] == ["time [s]", "theta[1].roll [rad]", "theta[1].pitch [rad]"]   # with units
+        assert [h.split(" [")[0] for h in header[1:1 + res.layout.size]] == res.layout.labels()
+        assert not [h for h in header if h.startswith("sig:")] and len(set(header)) == len(header)
         table = np.loadtxt(out_dir / f"{stem}.csv", delimiter=",", skiprows=1)
+        # a signal that is also a state (d_hat, xi) is the same quantity: it appears once, as the state
+        states, signals = res.layout.labels(), res.signal_layout.labels()
+        twice = [s for s in signals if s in states]
+        for s in twice:
+            np.testing.assert_array_equal(res.signals[:, signals.index(s)], res.x[:, states.index(s)])
+        keep = [k for k, s in enumerate(signals) if s not in states]
         # exact: %.17g round-trips every double
-        np.testing.assert_array_equal(table, np.hstack([res.time[:, None], res.x, res.signals]))
+        np.testing.assert_array_equal(table, np.hstack([res.time[:, None], res.x, res.signals[:, keep]]))
     metrics = json.loads((out_dir / f"{stem}_metrics.json").read_text())
     assert metrics["protocol"] == protocol
     assert set(metrics["drones"]) == {"1", "2", "3", "4"}

@@ -219,15 +219,17 @@ def test_certified_inequality_holds_along_the_simulation(short_audit):
     assert l1.exact == "fails"          # h1 = 0.01, h2 = 0.001 are far below 1.5 sqrt(P), 1.1 P
 
 
-def test_verify_cli_exits_nonzero_when_a_required_claim_fails(tmp_path, capsys):
+def test_verify_cli_exits_0_with_a_summary_when_claims_fail_and_1_with_strict(tmp_path, capsys):
+    """Finding that the paper's claims fail is the check working (exit 0); --strict is for CI (exit 1)."""
     toml = scenario.paper().with_sim(horizon=0.02).to_toml()
     cfg = tmp_path / "s.toml"
     cfg.write_text(toml)
     out = tmp_path / "v.json"
-    code = main(["verify", "--scenario", str(cfg), "--points", "1000", "--out", str(out), "--no-trajectory"])
-    assert code == 1 and out.exists()
+    argv = ["verify", "--scenario", str(cfg), "--points", "1000", "--out", str(out), "--no-trajectory"]
+    assert main(argv) == 0 and out.exists()
     text = capsys.readouterr().out
-    assert "E_omega_closed_loop" in text and "required claim(s) fail" in text
-    assert main(["verify", "--scenario", str(cfg), "--points", "1000", "--out", str(out), "--no-trajectory",
-                 "--require", "E_theta_derivative"]) == 0
+    assert "E_omega_closed_loop" in text and "verify ran: " in text and "required claim(s) of the paper fail" in text
+    assert main(argv + ["--strict"]) == 1
+    assert main(argv + ["--strict", "--require", "E_theta_derivative"]) == 0
+    assert "every required claim holds" in capsys.readouterr().out
     assert main(["verify", "--scenario", str(cfg), "--points", "10"]) == 2

@@ -31,6 +31,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..console import say
 from .. import __version__, metrics as metrics_mod
 from ..errors import ParameterError
 from ..fileio import write_text
@@ -413,7 +414,7 @@ def run_scenario(scenario: Scenario, *, progress=None, backend: str | None = Non
     return runs, errors
 
 
-def build(scenarios: dict, out: str | Path, *, progress: Callable[[str], None] | None = print,
+def build(scenarios: dict, out: str | Path, *, progress: Callable[[str], None] | None = say,
           backend: str | None = None, sources: dict | None = None, sampled_backend: str | None = "auto") -> Path:
     """Run each fault scenario and its fault-free twin; write ``report.md``, ``metrics.json`` and figures.
 

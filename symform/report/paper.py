@@ -17,6 +17,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
+from ..console import say
 from .. import __version__, paperdata
 from ..fileio import write_text  # atomic: never a half-written report
 from ..law import OMEGA_DOT_MODES
@@ -31,10 +32,13 @@ __all__ = ["build", "ReportFiles", "Context", "SECTIONS"]
 
 @dataclass(frozen=True)
 class ReportFiles:
+    """What :func:`build` wrote; ``failed_checks`` names the checks that found failures (empty: all passed)."""
+
     directory: Path
     markdown: Path
     metrics: Path
     figures: tuple
+    failed_checks: tuple = ()
 
 
 def _ratio_words(measured: float, paper: float) -> str:
@@ -53,7 +57,7 @@ def _metrics_doc(runs: dict[str, Run]) -> dict:
             for name, r in runs.items()}
 
 
-def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None] | None = print,
+def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None] | None = say,
           realisable: bool = True, step_check_runs: bool = True, verify: bool = True,
           verify_points: int = 2000) -> ReportFiles:
     """Run the study and write the report.
@@ -144,7 +148,13 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
 
     html_path = write_html(md_path)
     say(f"wrote {md_path}, {html_path.name} and {metrics_path.name} in {time.perf_counter() - t_start:.0f} s")
-    return ReportFiles(out, md_path, metrics_path, figs)
+    failed = []
+    if checks and not all(c.ok for c in checks):
+        failed.append("the step-size check (dt against dt/2)")
+    if audit is not None and audit.failed_required():
+        names = sorted({f"{r.name} ({r.mode})" for r in audit.failed_required()})
+        failed.append(f"{len(names)} required claim(s) of the paper fail in the derivation audit")
+    return ReportFiles(out, md_path, metrics_path, figs, tuple(failed))
 
 
 def _figures(scenario: Scenario, main: dict, out: Path) -> tuple:
