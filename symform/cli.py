@@ -76,9 +76,25 @@ def _load(name: str, command: str):
     sc = scn.load(name)
     taken = scn.defaults_taken(name)
     if taken:
-        _warn(f"symform {command}: note: {name} does not set {', '.join(taken)}; "
+        _warn(f"symform {command}: note: {name} does not set {', '.join(_grouped(taken))}; "
               f"they take the paper scenario's values (symform scenario show --resolved {name})")
     return sc
+
+
+def _grouped(taken: list[str]) -> list[str]:
+    """``drone.inertia, drone.mass, ...`` -> ``[drone]`` when a file sets none of a table's keys."""
+    from . import scenario as scn
+
+    tables: dict = {}
+    for key in taken:
+        table, _, field = key.partition(".")
+        tables.setdefault(table, []).append(key if field else table)
+    full = scn.table_keys()
+    out = []
+    for table, keys in tables.items():
+        whole = table in full and len(keys) == len(full[table])
+        out += [f"[{table}]"] if whole else keys
+    return out
 
 
 def _budget(sc, runs: int, args, command: str, dt: float | None = None):
@@ -305,8 +321,11 @@ def _show_warning(command: str, default):
     def show(message, category, filename, lineno, file=None, line=None):
         if issubclass(category, (StabilityWarning, UnreachableWarning)) or category.__module__.startswith("symform"):
             text = f"symform {command}: warning: {message}"
-            if text not in seen:         # a scenario re-validated (a copy per stage) warns again: say it once
-                seen.add(text)
+            # the scenario and the simulation check the same step: one message, once
+            key = (category, re.sub(r"^.*?\bdt = ", "dt = ", str(message)) if issubclass(category, StabilityWarning)
+                   else str(message))
+            if key not in seen:
+                seen.add(key)
                 _warn(text)
         else:
             default(message, category, filename, lineno, file, line)

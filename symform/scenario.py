@@ -860,6 +860,11 @@ def dumps(sc: Scenario) -> str:
 _NOT_DEFAULTS = {"name", "description", "notes"}
 
 
+def table_keys() -> dict[str, list[str]]:
+    """``{table: [keys]}`` of a complete scenario file (the paper scenario as TOML)."""
+    return {k: list(v) for k, v in tomllib.loads(dumps(paper())).items() if isinstance(v, dict)}
+
+
 def defaults_taken(path: str | Path) -> list[str]:
     """The dotted keys a scenario file does not set, so that they take the paper scenario's values.
 

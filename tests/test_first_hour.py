@@ -1,0 +1,199 @@
+"""The first hour of a new user (issue 16): exit statuses, messages that name the field, no silent waits.
+
+Every bad input here exits 2 with a message naming the field (or option), what was expected
+and what was received, and writes nothing; a failure while running exits 1 and names the path.
+"""
+from __future__ import annotations
+
+import io
+import re
+import threading
+from pathlib import Path
+
+import pytest
+
+from conftest import TINY
+from symform import budget, fileio, scenario, study
+from symform.cli import EXIT_STATUS, build_parser, main
+
+
+def run(argv, capsys):
+    rc = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+@pytest.fixture
+def tiny(tmp_path):
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY, encoding="utf-8")
+    return path
+
+
+def no_runs(monkeypatch):
+    """Make any simulation fail the test: bad input must be refused before anything is built."""
+    def refuse(*a, **k):
+        raise AssertionError("a run started although the input was refused")
+
+    monkeypatch.setattr(study, "run_protocols", refuse)
+
+
+# ====================================================================== exit statuses, --help
+def test_every_subcommand_documents_the_exit_statuses(capsys):
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    commands = [[]] + [[name] for name in sub.choices] + [["scenario", "show"], ["scenario", "list"]]
+    assert {"report", "simulate", "scenario", "verify", "codegen"} <= set(sub.choices)
+    for argv in commands:
+        with pytest.raises(SystemExit) as e:
+            main(argv + ["--help"])
+        assert e.value.code == 0
+        text = capsys.readouterr().out
+        assert "exit status:" in text and "130" in text and "bad input" in text, argv
+        assert "  0    the command ran" in text                  # the epilog keeps its line breaks
+    assert "--strict" in EXIT_STATUS
+
+
+def test_every_subcommand_that_reads_a_scenario_calls_the_option_scenario(capsys):
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    for name in ("report", "simulate", "verify", "codegen"):
+        options = {o for a in sub.choices[name]._actions for o in a.option_strings}
+        assert "--scenario" in options, name
+    simulate = {o for a in sub.choices["simulate"]._actions for o in a.option_strings}
+    assert "--config" in simulate                                # the old name still works
+
+
+def test_help_texts_of_report_and_scenario(capsys):
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    top = capsys.readouterr().out
+    assert re.search(r"report\s+run the paper comparison", top) and re.search(r"scenario\s+show or list", top)
+    with pytest.raises(SystemExit):
+        main(["scenario", "--help"])
+    text = capsys.readouterr().out
+    assert re.search(r"show\s+print a scenario as TOML", text) and re.search(r"list\s+list the built-in", text)
+
+
+# ====================================================================== sizes and times up front
+def test_a_huge_horizon_is_refused_before_anything_is_built(tmp_path, monkeypatch, capsys):
+    cfg = tmp_path / "huge.toml"
+    cfg.write_text(TINY.replace("horizon = 0.02", "horizon = 1e9"))
+    no_runs(monkeypatch)
+    rc, out, err = run(["simulate", "--scenario", cfg, "--out", tmp_path / "out"], capsys)
+    assert rc == 2, err
+    assert "simulation.horizon = 1e+09 s" in err and "simulation.sample_every = 10" in err
+    assert "expected at most 4 GiB of stored samples, received" in err and "TiB in memory" in err
+    assert "--force" in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_horizon_beyond_the_time_limit_is_refused_even_when_it_fits(tmp_path, monkeypatch, capsys):
+    cfg = tmp_path / "long.toml"
+    cfg.write_text(TINY.replace("horizon = 0.02", "horizon = 1e8").replace("sample_every = 10",
+                                                                         "sample_every = 1000000000"))
+    no_runs(monkeypatch)
+    rc, _, err = run(["simulate", "--scenario", cfg, "--out", tmp_path / "out"], capsys)
+    assert rc == 2 and "expected at most 24 h of computing, received about" in err and "days" in err
+
+
+def test_the_estimate_counts_at_least_what_a_run_stores():
+    """The formula of symform.budget against the real layout (1 and 4 drones, SIDO: the largest state)."""
+    from symform.simulate import simulate
+
+    for edges in ("[[0, 1]]", None):
+        text = TINY if edges is None else TINY + f"[graph]\nedges = {edges}\n"
+        sc = scenario.loads(text)
+        r = simulate(sc.formation("SIDO"), dt=1e-3, horizon=0.02, sample_every=10, backend="vm")
+        stored = r.x.shape[1] + r.signals.shape[1] + r.aggregates.shape[1]
+        e = budget.estimate(sc, 1)
+        # an upper bound of what is stored per sample, and a tight one: within 5 %
+        assert stored <= e.values_per_sample <= 1.05 * stored, (sc.n, stored, e.values_per_sample)
+        assert e.samples == r.x.shape[0]
+
+
+# ====================================================================== --out and write errors
+def test_out_naming_an_existing_file_names_the_option(tiny, tmp_path, monkeypatch, capsys):
+    blocker = tmp_path / "afile"
+    blocker.write_text("keep me")
+    no_runs(monkeypatch)
+    rc, _, err = run(["simulate", "--scenario", tiny, "--out", blocker], capsys)
+    assert rc == 2
+    assert f"--out: expected a directory (created when missing), received the existing file {blocker}" in err
+    assert blocker.read_text() == "keep me"
+
+
+def test_a_full_disk_exits_1_naming_the_path_the_space_and_the_runs(tiny, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("SYMFORM_BACKEND", "vm")
+
+    def full(fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(fileio.os, "fsync", full)
+    rc, _, err = run(["simulate", "--scenario", tiny, "--out", tmp_path / "out"], capsys)
+    assert rc == 1, err
+    assert re.search(r"could not write \S+tiny_SIDO_exact\.npz: No space left on device", err), err
+    assert "the file system is full: about" in err and "more is needed for the runs not saved" in err
+    assert "saved: none; not saved: SIDO, COM" in err
+    assert not [p for p in (tmp_path / "out").iterdir()]         # no half-written file
+
+
+# ====================================================================== defaults and warnings
+def test_a_field_left_out_is_said_at_load_time_and_marked_by_show_resolved(tmp_path, capsys):
+    cfg = tmp_path / "partial.toml"
+    cfg.write_text(TINY + "[gains]\nk_omega = 400\n")
+    rc, out, err = run(["scenario", "show", "--resolved", cfg], capsys)
+    assert rc == 0
+    assert re.search(rf"^k_theta = 500\.0  # not in {re.escape(str(cfg))}: the paper scenario's value$", out, re.M)
+    assert re.search(r"^k_omega = 400(\.0)?$", out, re.M)      # set in the file: not marked
+    assert scenario.loads(out).gains[0].k_omega[0] == 400      # still loadable TOML
+    rc, out, err = run(["simulate", "--scenario", cfg, "--out", tmp_path / "o", "--protocol", "COM"], capsys)
+    assert rc == 0, err
+    note = next(line for line in err.splitlines() if "note:" in line)
+    listed = re.search(r"does not set (.*); they take the paper scenario's values", note).group(1).split(", ")
+    assert "gains.k_theta" in listed and "gains.k_omega" not in listed        # what the file sets is not listed
+    assert "[drone]" in listed and "simulation.method" in listed and "simulation.dt" not in listed
+    assert "symform scenario show --resolved" in note
+
+
+def test_a_stability_warning_is_printed_once_on_one_line(tmp_path, monkeypatch, capsys):
+    cfg = tmp_path / "coarse.toml"
+    cfg.write_text(TINY.replace("dt = 0.001", "dt = 0.01").replace("sample_every = 10", "sample_every = 1")
+                   .replace('["SIDO", "COM"]', '["COM"]'))
+    monkeypatch.setenv("SYMFORM_BACKEND", "vm")
+    rc, out, err = run(["simulate", "--scenario", cfg, "--out", tmp_path / "o"], capsys)
+    warnings = [line for line in err.splitlines() if "warning:" in line]
+    assert len(warnings) == 1, err
+    assert "dt" in warnings[0] and "File " not in err and "warnings.warn" not in err
+
+
+# ====================================================================== lines and checks
+def test_lines_from_threads_are_written_whole():
+    from symform.console import say
+
+    class Recorder(io.StringIO):
+        calls: list = []
+
+        def write(self, s):
+            self.calls.append(s)
+            return super().write(s)
+
+    stream = Recorder()
+    threads = [threading.Thread(target=lambda k=k: [say(f"line {k}-{j}", file=stream) for j in range(200)])
+               for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(stream.calls) == 800 and all(re.fullmatch(r"line \d-\d+\n", c) for c in stream.calls)
+
+
+def test_report_checks_that_fail_exit_0_with_a_summary_and_1_with_strict(tiny, monkeypatch, capsys, tmp_path):
+    from symform.report import paper
+    from symform.report.paper import ReportFiles
+
+    monkeypatch.setattr(paper, "build", lambda sc, out, **k: ReportFiles(Path(out), Path(out), Path(out), (),
+                                                                         ("the step-size check (dt against dt/2)",)))
+    argv = ["report", "--scenario", tiny, "--out", tmp_path / "r"]
+    rc, out, _ = run(argv, capsys)
+    assert rc == 0 and "1 check(s) found failures: the step-size check" in out and "--strict makes this" in out
+    rc, out, _ = run(argv + ["--strict"], capsys)
+    assert rc == 1
