@@ -6,8 +6,9 @@
 Each TOML file is the paper's scenario with one kind of fault (link loss, switching topology,
 delay, actuator loss, noise, followers cut off). ``--quick`` shortens every run to 0.5 s (fault
 times scaled with it), simulates in CasADi's virtual machine (no compile; short runs are faster
-there) unless ``--backend`` says otherwise, and writes to a temporary folder unless ``--out`` is
-given: the size the tests run. A thin script over :mod:`symform.report.faults`.
+there) unless ``--backend`` says otherwise, and writes to a new temporary folder (its path is
+printed first and last) unless ``--out`` is given: the size the tests run. symform's warnings
+print as one line each. A thin script over :mod:`symform.report.faults`.
 """
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ QUICK_HORIZON = 0.5            # s
 
 def main(argv: list[str] | None = None) -> int:
     from symform import scenario
+    from symform.console import say, warnings_as_lines
     from symform.report import faults
 
     p = argparse.ArgumentParser(prog="analysis/faults.py", description=__doc__.splitlines()[0])
@@ -47,8 +49,11 @@ def main(argv: list[str] | None = None) -> int:
     sources = {n: files[n].relative_to(root) if files[n].is_relative_to(root) else files[n] for n in names}
     backend = args.backend or ("vm" if args.quick else None)
     sampled = args.sampled or ("python" if args.quick else "auto")
-    faults.build(scenarios, out, backend=backend, sources=sources,
-                 sampled_backend=None if sampled == "none" else sampled, progress=lambda s: print(s, flush=True))
+    say(f"analysis/faults.py: writing the fault report to {out}")
+    with warnings_as_lines("analysis/faults.py"):
+        path = faults.build(scenarios, out, backend=backend, sources=sources,
+                            sampled_backend=None if sampled == "none" else sampled, progress=say)
+    say(f"analysis/faults.py: the report is {path}")
     return 0
 
 

@@ -24,12 +24,12 @@ import re
 import shutil
 import sys
 import time
-import warnings
 from pathlib import Path
 
 from .console import say as _say
 from .console import warn as _warn
-from .errors import StabilityWarning, SymformError
+from .console import warnings_as_lines
+from .errors import SymformError
 from .fileio import write_text
 
 __all__ = ["main", "build_parser", "EXIT_STATUS"]
@@ -307,29 +307,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
-    with warnings.catch_warnings():
-        warnings.showwarning = _show_warning(args.command, warnings.showwarning)
+    with warnings_as_lines(f"symform {args.command}"):
         return _run(args, t0)
-
-
-def _show_warning(command: str, default):
-    """A ``warnings.showwarning`` printing symform's own warnings as one line, once, without a source line."""
-    from .faults import UnreachableWarning
-
-    seen: set = set()
-
-    def show(message, category, filename, lineno, file=None, line=None):
-        if issubclass(category, (StabilityWarning, UnreachableWarning)) or category.__module__.startswith("symform"):
-            text = f"symform {command}: warning: {message}"
-            # the scenario and the simulation check the same step: one message, once
-            key = (category, re.sub(r"^.*?\bdt = ", "dt = ", str(message)) if issubclass(category, StabilityWarning)
-                   else str(message))
-            if key not in seen:
-                seen.add(key)
-                _warn(text)
-        else:
-            default(message, category, filename, lineno, file, line)
-    return show
 
 
 def _write_failed_words(command: str, exc: OSError, path, saved=(), unsaved=(), needed=None) -> list[str]:

@@ -197,3 +197,20 @@ def test_report_checks_that_fail_exit_0_with_a_summary_and_1_with_strict(tiny, m
     assert rc == 0 and "1 check(s) found failures: the step-size check" in out and "--strict makes this" in out
     rc, out, _ = run(argv + ["--strict"], capsys)
     assert rc == 1
+
+
+def test_verification_json_is_written_at_six_significant_digits(tmp_path, monkeypatch):
+    """One formatter for the JSON numbers: residuals at round-off do not churn a regenerated file."""
+    import json
+
+    from symform import jsonfmt
+    from symform.verify.audit import Audit
+
+    doc = {"max_residual": 1.5484593555100555e-16, "n": 2000, "ok": True, "nested": [0.1 + 0.2, float("inf")]}
+    assert json.loads(jsonfmt.dumps(doc)) == {"max_residual": 1.54846e-16, "n": 2000, "ok": True,
+                                              "nested": [0.3, float("inf")]}
+    import numpy as np
+    assert jsonfmt.rounded(np.float64(2 / 3)) == 0.666667 and jsonfmt.rounded(np.array([1 / 3])) == [0.333333]
+    monkeypatch.setattr(Audit, "to_json", lambda self: [{"max_residual": 1.5484593555100555e-16, "points": 2000}])
+    path = Audit("tiny", []).write(tmp_path / "verification.json")
+    assert '"max_residual": 1.54846e-16' in path.read_text() and '"points": 2000' in path.read_text()

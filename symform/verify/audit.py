@@ -76,7 +76,9 @@ class Audit:
 
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        return write_text(path, json.dumps(self.to_json(), indent=1, default=_default) + "\n")
+        from ..jsonfmt import dumps                     # fixed precision: a regeneration is a clean diff
+
+        return write_text(path, dumps(self.to_json(), indent=1, default=_default) + "\n")
 
     def failed_required(self) -> list[Verdict]:
         return [v for v in self.verdicts if v.required and not v.ok]
