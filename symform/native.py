@@ -22,6 +22,7 @@ The cache folder is ``$SYMFORM_CACHE`` if set, else ``$XDG_CACHE_HOME/symform``,
 """
 from __future__ import annotations
 
+import contextvars
 import ctypes
 import hashlib
 import os
@@ -47,6 +48,10 @@ __all__ = ["FLAGS", "NativeUnavailable", "BuildInfo", "NativeLoop", "cache_dir",
 #: no fused multiply-adds the virtual machine would not do either (gcc contracts by default
 #: where the target has FMA, e.g. aarch64), so both paths round alike on every platform.
 FLAGS = ("-O3", "-ffp-contract=off", "-shared", "-fPIC", "-fno-semantic-interposition")
+
+#: ``notice(function name, source bytes)``, called just before gcc starts on a library that is not
+#: in the cache (set by callers that tell the user, e.g. :func:`symform.study.run_protocols`).
+COMPILE_NOTICE: contextvars.ContextVar = contextvars.ContextVar("symform_compile_notice", default=None)
 
 #: Seconds a compile may take before it is abandoned (and the VM used instead).
 COMPILE_TIMEOUT = 600
@@ -172,6 +177,9 @@ def compile_function(f: ca.Function, *, flags=FLAGS, extra_source: str = "") -> 
     t_comp = 0.0
     cached = lib.exists()
     if not cached:
+        notice = COMPILE_NOTICE.get()
+        if notice is not None:               # a caller that says so (symform.study): compiling can take a while
+            notice(f.name(), len(src))
         try:
             folder.mkdir(parents=True, exist_ok=True)
         except OSError as exc:

@@ -52,6 +52,10 @@ class RunsInterrupted(KeyboardInterrupt):
         self.kept = list(kept or [])
 
 
+#: Seconds between two progress lines of one long run (the first after that long).
+PROGRESS_EVERY = 10.0
+
+
 class _Cancelled(Exception):
     """Raised inside a worker (from simulate's progress hook) to stop a run after Ctrl-C."""
 
@@ -97,23 +101,29 @@ def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float
     for name in names:                      # symbolic builds: in this thread, one at a time
         formation = scenario.formation(name, **changes)
         x0 = formation.initial_state(scenario.theta0, scenario.omega0)
-        native_ok = sim.method != "cvodes" and backend != "vm" and (
-            native_loop(formation, step, every, sim.method, required=(backend == "native"),
-                        envelope=envelope) is not None)
+        native_ok = sim.method != "cvodes" and backend != "vm" and _compiled(
+            formation, name, step, every, sim.method, backend, envelope, progress)
         jobs.append((name, formation, x0, native_ok))
     if workers is None:
         workers = min(len(jobs), os.cpu_count() or 1)
     parallel = workers > 1 and len(jobs) > 1 and all(ok for *_, ok in jobs)
     stop = threading.Event()
 
-    def segment(_fraction, _message):
-        if stop.is_set():
-            raise _Cancelled()
-
     def one(job):
         name, formation, x0, _ = job
         mode = formation.config.omega_dot
         t0 = time.perf_counter()
+        last = [t0]
+
+        def segment(fraction, message):     # between segments of the run (a twentieth at most)
+            if stop.is_set():
+                raise _Cancelled()
+            now = time.perf_counter()
+            if progress and fraction < 1 and now - last[0] >= PROGRESS_EVERY:   # long runs say where they are
+                last[0] = now
+                progress(f"        {name}: {fraction:.0%} ({message}), about "
+                         f"{(now - t0) * (1 - fraction) / fraction:.0f} s left")
+
         if progress:
             progress(f"  {name:5s} Omega_id' {mode:9s} dt={step:g} s: {sim.steps * sim.dt / step:.0f} steps ...")
         try:
@@ -173,6 +183,28 @@ def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float
         raise
     pool.shutdown(wait=True)
     return {n: done[n] for n in names if n in done}
+
+
+def _compiled(formation, name, step, every, method, backend, envelope, progress) -> bool:
+    """The compiled loop of one run is there (built now or from the cache); says so when it compiles."""
+    from . import native
+
+    t0 = time.perf_counter()
+
+    def notice(function, size):
+        if progress:
+            progress(f"  {name:5s} compiling the simulation to C ({size / 1e6:.1f} MB of source; the first run of "
+                     f"this formation and step, cached afterwards) ...")
+
+    token = native.COMPILE_NOTICE.set(notice)
+    try:
+        loop = native_loop(formation, step, every, method, required=(backend == "native"), envelope=envelope)
+    finally:
+        native.COMPILE_NOTICE.reset(token)
+    if loop is not None and progress and not loop.info.cached:
+        progress(f"        compiled in {time.perf_counter() - t0:.1f} s (gcc {loop.info.compile_s:.1f} s), "
+                 f"cached in {loop.info.library.parent}")
+    return loop is not None
 
 
 #: Tolerances of the step-size check, stated before looking at the numbers.

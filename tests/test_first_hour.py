@@ -214,3 +214,53 @@ def test_verification_json_is_written_at_six_significant_digits(tmp_path, monkey
     monkeypatch.setattr(Audit, "to_json", lambda self: [{"max_residual": 1.5484593555100555e-16, "points": 2000}])
     path = Audit("tiny", []).write(tmp_path / "verification.json")
     assert '"max_residual": 1.54846e-16' in path.read_text() and '"points": 2000' in path.read_text()
+
+
+# ====================================================================== no silent waits
+def test_compiling_is_announced_with_its_time(monkeypatch):
+    """study says "compiling ... (first run of this formation, cached afterwards)", then how long it took."""
+    from types import SimpleNamespace
+
+    from symform import native
+
+    def fake_loop(formation, *a, **k):
+        native.COMPILE_NOTICE.get()("sim", 2_500_000)          # what native.compile_function does before gcc
+        return SimpleNamespace(info=SimpleNamespace(cached=False, compile_s=1.5, library=Path("/cache/x.so")))
+
+    monkeypatch.setattr(study, "native_loop", fake_loop)
+    lines = []
+    assert study._compiled(None, "SIDO", 1e-3, 10, "rk4", "auto", None, lines.append)
+    assert "SIDO  compiling the simulation to C (2.5 MB of source; the first run of this formation and step, " \
+           "cached afterwards) ..." in lines[0]
+    assert re.match(r"\s+compiled in \d+\.\d s \(gcc 1\.5 s\), cached in /cache$", lines[1])
+    assert native.COMPILE_NOTICE.get() is None                  # the hook is reset afterwards
+
+
+def test_the_compiler_calls_the_notice_only_when_it_compiles(tmp_path, monkeypatch):
+    import casadi as ca
+
+    from symform import native
+
+    if not native.available():
+        pytest.skip("no C compiler: the compiled path is not used here")
+    monkeypatch.setenv("SYMFORM_CACHE", str(tmp_path))
+    x = ca.SX.sym("x")
+    f = ca.Function("first_hour_twice", [x], [2 * x])
+    heard = []
+    token = native.COMPILE_NOTICE.set(lambda name, size: heard.append(name))
+    try:
+        native.compile_function(f)                             # not in this empty cache: compiled
+        native.clear_memory_cache()
+        native.compile_function(f)                             # from the disk cache: no notice
+    finally:
+        native.COMPILE_NOTICE.reset(token)
+    assert heard == ["first_hour_twice"]
+
+
+def test_a_long_run_says_how_far_it_is(monkeypatch):
+    monkeypatch.setattr(study, "PROGRESS_EVERY", 0.0)           # every segment (a long run: every 10 s)
+    sc = scenario.loads(TINY.replace("horizon = 0.02", "horizon = 0.2").replace('["SIDO", "COM"]', '["COM"]'))
+    lines = []
+    study.run_protocols(sc, backend="vm", progress=lines.append)
+    steps = [line for line in lines if re.search(r"COM: \d+% \(\d+ / 200 steps\), about \d+ s left", line)]
+    assert len(steps) >= 5, lines
