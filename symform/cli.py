@@ -70,15 +70,17 @@ def _out_dir(value: str | None, default: Path) -> Path:
 
 
 def _load(name: str, command: str):
-    """The scenario, and a note listing the fields a file leaves to the paper scenario's defaults."""
+    """``(scenario, note)``: the note lists the fields a file leaves to the paper scenario (or is None).
+
+    Commands print the note once their input is validated (an error comes alone).
+    """
     from . import scenario as scn
 
     sc = scn.load(name)
     taken = scn.defaults_taken(name)
-    if taken:
-        _warn(f"symform {command}: note: {name} does not set {', '.join(_grouped(taken))}; "
-              f"they take the paper scenario's values (symform scenario show --resolved {name})")
-    return sc
+    note = (f"symform {command}: note: {name} does not set {', '.join(_grouped(taken))}; "
+            f"they take the paper scenario's values (symform scenario show --resolved {name})") if taken else None
+    return sc, note
 
 
 def _grouped(taken: list[str]) -> list[str]:
@@ -98,26 +100,34 @@ def _grouped(taken: list[str]) -> list[str]:
 
 
 def _budget(sc, runs: int, args, command: str, dt: float | None = None):
-    """Refuse (exit 2) what would not fit, before anything is built; say long estimates."""
+    """Refuse (exit 2) what would not fit, before anything is built or created."""
     from . import budget, native
     from .simulate import resolve_backend
 
     backend = "vm" if resolve_backend(None) == "vm" or not native.available() else "native"
-    e = budget.check(sc, runs, dt=dt, backend=backend, force=getattr(args, "force", False),
-                     where=f"scenario {sc.name!r}")
+    return budget.check(sc, runs, dt=dt, backend=backend, force=getattr(args, "force", False),
+                        where=f"scenario {sc.name!r}")
+
+
+def _announce(e, note: str | None, command: str) -> None:
+    """After the input is validated: the defaults note, and the estimate when the command is long or large."""
+    from . import budget
+
+    if note:
+        _warn(note)
     if e.seconds > budget.ANNOUNCE_SECONDS or e.bytes > budget.LIMIT_BYTES / 8:
         _say(f"symform {command}: estimate: {e.words()}")
-    return e
 
 
 # ---------------------------------------------------------------------- report
 def _cmd_report(args) -> int:
     from .report import paper as report
 
-    sc = _load(args.scenario, "report")
+    sc, note = _load(args.scenario, "report")
     runs = len(sc.protocols) * (1 + (not args.no_realisable)) + len(sc.protocols) * 2 * (not args.no_step_check)
-    _budget(sc, runs, args, "report")
+    est = _budget(sc, runs, args, "report")
     out = _out_dir(args.out, Path("reports") / _file_stem(sc.name))
+    _announce(est, note, "report")
     files = report.build(sc, out, progress=_say, realisable=not args.no_realisable,
                          step_check_runs=not args.no_step_check)
     if files.failed_checks:
@@ -133,12 +143,13 @@ def _cmd_report(args) -> int:
 def _cmd_simulate(args) -> int:
     from .study import RunsInterrupted, run_protocols
 
-    sc = _load(args.scenario, "simulate")
+    sc, note = _load(args.scenario, "simulate")
     names = args.protocol or [c.name for c in sc.protocols]
     for name in names:
         sc.protocol(name)  # validates the name before anything runs
     est = _budget(sc, len(names), args, "simulate")
     out = _out_dir(args.out, Path("out"))
+    _announce(est, note, "simulate")
     if args.csv and est.csv_bytes() > 50 * 2**20:
         from .budget import human_bytes
 

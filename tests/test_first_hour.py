@@ -264,3 +264,15 @@ def test_a_long_run_says_how_far_it_is(monkeypatch):
     study.run_protocols(sc, backend="vm", progress=lines.append)
     steps = [line for line in lines if re.search(r"COM: \d+% \(\d+ / 200 steps\), about \d+ s left", line)]
     assert len(steps) >= 5, lines
+
+
+def test_a_long_command_states_its_estimate_before_it_runs(tiny, tmp_path, monkeypatch, capsys):
+    cfg = tmp_path / "hour.toml"
+    cfg.write_text(TINY.replace("horizon = 0.02", "horizon = 36000.0").replace("sample_every = 10",
+                                                                             "sample_every = 100000"))
+    no_runs(monkeypatch)
+    with pytest.raises(AssertionError, match="a run started"):
+        main(["simulate", "--scenario", str(cfg), "--out", str(tmp_path / "o")])
+    out = capsys.readouterr().out
+    assert re.search(r"symform simulate: estimate: 2 run\(s\) of 3\.6e\+07 steps x 4 drones, 361 samples .* about "
+                     r"[\d.]+ (s|min) \(\S+ path, an order-of-magnitude estimate\)", out), out
