@@ -31,6 +31,7 @@ from .console import warn as _warn
 from .console import warnings_as_lines
 from .errors import SymformError
 from .fileio import write_text
+from .options import OMEGA_DOT
 
 __all__ = ["main", "build_parser", "EXIT_STATUS"]
 
@@ -263,7 +264,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scenario", "--config", dest="scenario", required=True,
                    help="scenario TOML file or a built-in name (--config is the old name)")
     s.add_argument("--protocol", action="append", help="protocol to run (repeatable; default: all)")
-    s.add_argument("--omega-dot", choices=["exact", "estimated", "none"], help="override the Omega_id' mode")
+    s.add_argument("--omega-dot", choices=OMEGA_DOT.choices, help="override the Omega_id' mode")
     s.add_argument("--out", default="out", help="output directory (default: out)")
     s.add_argument("--csv", action="store_true", help="also write CSV (columns named by signal, with units)")
     s.add_argument("--force", action="store_true", help="run even beyond the size and time limits (symform.budget)")

@@ -229,7 +229,8 @@ def test_compiling_is_announced_with_its_time(monkeypatch):
 
     monkeypatch.setattr(study, "native_loop", fake_loop)
     lines = []
-    assert study._compiled(None, "SIDO", 1e-3, 10, "rk4", "auto", None, lines.append)
+    plan = SimpleNamespace(loop_args=lambda: (None, 1e-3, 10, "rk4"), envelope=None)
+    assert study._compiled(plan, "SIDO", "auto", lines.append)
     assert "SIDO  compiling the simulation to C (2.5 MB of source; the first run of this formation and step, " \
            "cached afterwards) ..." in lines[0]
     assert re.match(r"\s+compiled in \d+\.\d s \(gcc 1\.5 s\), cached in /cache$", lines[1])
