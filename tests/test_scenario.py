@@ -1,6 +1,6 @@
 """Tests of symform.scenario: the paper's scenario, TOML round trips, validation messages.
 
-The paper's numbers below are typed from the paper's text (/work/shared/paper.txt,
+The paper's numbers below are typed from the paper's text (tests/data/paper.txt,
 "Each follower ... has identical parameters", "Input saturation limits are ...", "Control
 parameters are tuned as follows ..."), not read from the code.
 """
