@@ -277,3 +277,14 @@ def test_a_long_command_states_its_estimate_before_it_runs(tiny, tmp_path, monke
     out = capsys.readouterr().out
     assert re.search(r"symform simulate: estimate: 2 run\(s\) of 3\.6e\+07 steps x 4 drones, 361 samples .* about "
                      r"[\d.]+ (s|min) \(\S+ path, an order-of-magnitude estimate\)", out), out
+
+
+def test_nothing_in_the_repository_needs_the_shared_folder_of_the_session():
+    """A clone has no ../shared: the paper's text the tests need ships in tests/data/."""
+    from conftest import PAPER_TXT, ROOT
+
+    needle = "/".join(("..", "shared")), "/".join(("", "work", "shared"))
+    files = [ROOT / "README.md", *ROOT.glob("symform/**/*.py"), *ROOT.glob("tests/*.py"), *ROOT.glob("analysis/*.py")]
+    offenders = [str(p.relative_to(ROOT)) for p in files if any(n in p.read_text(encoding="utf-8") for n in needle)]
+    assert offenders == []
+    assert PAPER_TXT.is_file() and PAPER_TXT.is_relative_to(ROOT)
