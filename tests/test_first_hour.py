@@ -280,7 +280,7 @@ def test_a_long_command_states_its_estimate_before_it_runs(tiny, tmp_path, monke
 
 
 def test_nothing_in_the_repository_needs_the_shared_folder_of_the_session():
-    """A clone has no ../shared: the paper's text the tests need ships in tests/data/."""
+    """A clone has no shared folder beside it: the paper's text the tests need ships in tests/data/."""
     from conftest import PAPER_TXT, ROOT
 
     needle = "/".join(("..", "shared")), "/".join(("", "work", "shared"))
