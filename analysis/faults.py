@@ -25,6 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     from symform import scenario
     from symform.console import say, warnings_as_lines
     from symform.options import BACKENDS
+    from symform.progress import stage_printer
     from symform.report import faults
 
     p = argparse.ArgumentParser(prog="analysis/faults.py", description=__doc__.splitlines()[0])
@@ -35,6 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sampled", choices=["auto", "c", "python", "none"],
                    help="also fly the generated controller under each fault: its C (c), its CasADi reference "
                         "(python), C when a compiler is there (auto, the default; --quick: python), or not (none)")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     args = p.parse_args(argv)
     files = {f.stem: f for f in sorted((HERE / "faults").glob("*.toml"))}
     names = args.names or list(files)
@@ -53,10 +55,12 @@ def main(argv: list[str] | None = None) -> int:
     say(f"analysis/faults.py: writing the fault report to {out}")
     with warnings_as_lines("analysis/faults.py"):
         path = faults.build(scenarios, out, backend=backend, sources=sources,
-                            sampled_backend=None if sampled == "none" else sampled, progress=say)
+                            sampled_backend=None if sampled == "none" else sampled, progress=stage_printer(args.quiet))
     say(f"analysis/faults.py: the report is {path}")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from symform.fileio import run_main
+
+    sys.exit(run_main(main, prog="analysis/faults.py"))     # disk full, read-only: one line, exit 1

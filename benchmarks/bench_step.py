@@ -47,7 +47,7 @@ EVERY = 10
 #: rad/s), after CHECK_STEPS steps: same formulas, other evaluation order. The sliding-mode
 #: states (eta, the differentiator) are printed but not held to it: at t = 0 the consistent
 #: observer start makes mu_1 exactly 0 in exact arithmetic, so sgn(mu_1) is decided by
-#: round-off and differs between implementations (TRAPS.md) - by dt/3 in eta per such stage.
+#: round-off and differs between implementations - by dt/3 in eta per such stage.
 CHECK_TOL = 1e-9
 CHECK_FIELDS = ("theta", "omega", "xi_theta", "xi_omega")
 
@@ -208,7 +208,7 @@ def main(argv=None) -> int:
     by = {r["n"]: r for r in rows}
     verdicts = []
     for r in rows:
-        verdicts.append((f"symform/C <= 1.3 at N = {r['n']}", r["ratio_symform_over_c"] <= 1.3,
+        verdicts.append((f"symform/C <= 1.15 at N = {r['n']}", r["ratio_symform_over_c"] <= 1.15,
                          f"{r['ratio_symform_over_c']:.3f}"))
     if 4 in by:
         verdicts.append(("NumPy/symform >= 50 at N = 4", by[4]["ratio_numpy_over_symform"] >= 50,

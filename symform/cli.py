@@ -1,10 +1,11 @@
 """The ``symform`` command: a thin layer over the public API.
 
-    symform report [--scenario paper|FILE.toml] [--out DIR] [--strict] [--force]
-    symform simulate --scenario FILE.toml [--protocol NAME ...] [--omega-dot MODE] [--out DIR] [--csv] [--force]
+    symform report [--scenario paper|FILE.toml] [--out DIR] [--strict] [--force] [--quiet]
+    symform simulate --scenario FILE.toml [--protocol NAME ...] [--omega-dot MODE] [--out DIR] [--csv]
+                     [--format npz|mat|nc|csv] [--force] [--quiet]
     symform scenario show [--resolved] paper|FILE.toml
     symform scenario list
-    symform verify | codegen ...   (registered by their subsystems)
+    symform verify | codegen | sweep | gains | bound ...   (registered by their subsystems)
 
 Exit status, the same for every subcommand (:data:`EXIT_STATUS`, printed in every ``--help``):
 0 the command ran, including checks that found failures (a summary line says so; ``--strict``
@@ -18,10 +19,8 @@ atomically; nothing already written is removed.
 from __future__ import annotations
 
 import argparse
-import errno
 import json
 import re
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -30,7 +29,7 @@ from .console import say as _say
 from .console import warn as _warn
 from .console import warnings_as_lines
 from .errors import SymformError
-from .fileio import write_text
+from .fileio import OutputError, as_output_error, make_dir, write_text
 from .options import OMEGA_DOT
 
 __all__ = ["main", "build_parser", "EXIT_STATUS"]
@@ -44,14 +43,6 @@ EXIT_STATUS = """exit status:
   130  interrupted (Ctrl-C); runs that had finished are saved and listed"""
 
 
-class _WriteFailed(Exception):
-    """An OSError while writing results, with what was saved and what was not (for the message)."""
-
-    def __init__(self, exc: OSError, path, saved: list, unsaved: list, needed: int | None = None):
-        super().__init__(str(exc))
-        self.exc, self.path, self.saved, self.unsaved, self.needed = exc, path, saved, unsaved, needed
-
-
 def _file_stem(text: str) -> str:
     """``text`` as a file-name stem: no dots (``Path.with_suffix`` would cut at them), no separators."""
     return re.sub(r"[^A-Za-z0-9_-]+", "_", text).strip("_") or "scenario"
@@ -63,11 +54,12 @@ def _out_dir(value: str | None, default: Path) -> Path:
     if out.exists() and not out.is_dir():
         raise SymformError(f"--out: expected a directory (created when missing), received the existing file {out}")
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        return make_dir(out)                 # a machine fault (read-only, no space) is an OutputError: exit 1
+    except OutputError:
+        raise
     except OSError as exc:
         raise SymformError(f"--out: expected a directory that can be created, received {out} "
                            f"({exc.strerror or exc})") from None
-    return out
 
 
 def _load(name: str, command: str):
@@ -129,7 +121,9 @@ def _cmd_report(args) -> int:
     est = _budget(sc, runs, args, "report")
     out = _out_dir(args.out, Path("reports") / _file_stem(sc.name))
     _announce(est, note, "report")
-    files = report.build(sc, out, progress=_say, realisable=not args.no_realisable,
+    from .progress import stage_printer
+
+    files = report.build(sc, out, progress=stage_printer(args.quiet), realisable=not args.no_realisable,
                          step_check_runs=not args.no_step_check)
     if files.failed_checks:
         _say(f"symform report: {len(files.failed_checks)} check(s) found failures: "
@@ -156,29 +150,32 @@ def _cmd_simulate(args) -> int:
 
         _say(f"symform simulate: --csv: about {human_bytes(est.csv_bytes())} of CSV per run "
              f"({est.samples:.4g} rows x {est.values_per_sample} columns) will be written to {out}")
-    _say(f"simulating scenario {sc.name!r}: {', '.join(names)} ({sc.sim.steps} steps each)")
-    kept: list[str] = []
-    saved: list[str] = []
+    from . import traceio
+    from .progress import stage_printer
+
+    say = stage_printer(args.quiet)
+    say(f"simulating scenario {sc.name!r}: {', '.join(names)} ({sc.sim.steps} steps each)")
+    kept: list[str] = []                   # files of the runs saved completely
+    written: list[str] = []                # every file written completely (a disk may fill mid-run)
+    saved_runs: list[str] = []
     failed: list[str] = []
-    writing: list = [None]
 
     def stem_of(name: str, mode: str) -> Path:
         return out / _file_stem(f"{sc.name}_{name}_{mode}")
 
     def save(run) -> None:                 # each run as soon as it finishes (Ctrl-C keeps them)
         stem = stem_of(run.protocol, run.omega_dot)
-        writing[0] = stem.with_suffix(".npz")
-        npz, js = run.result.save(stem)
-        files = [str(npz), str(js)]
-        if args.csv:
-            writing[0] = stem.with_name(stem.name + ".csv")
-            files.append(str(run.result.to_csv(writing[0])))
-        mpath = writing[0] = stem.with_name(stem.name + "_metrics.json")
+        files = [str(p) for p in traceio.save(run.result, stem, args.format)]
+        written.extend(files)
+        if args.csv and args.format != "csv":
+            files.append(str(run.result.to_csv(stem.with_name(stem.name + ".csv"))))
+            written.append(files[-1])
+        mpath = stem.with_name(stem.name + "_metrics.json")
         write_text(mpath, json.dumps(run.metrics.to_dict(), indent=1) + "\n")
         files.append(str(mpath))
         kept.extend(files)
-        saved.append(run.protocol)
-        _say(f"  wrote {', '.join(files)}")
+        saved_runs.append(run.protocol)
+        say(f"  wrote {', '.join(files)}")
 
     def failure(name: str, exc) -> None:   # a diverged run: say why, keep what it computed
         failed.append(name)
@@ -186,20 +183,19 @@ def _cmd_simulate(args) -> int:
         if getattr(exc, "result", None) is not None:
             mode = exc.result.meta.get("law", {}).get("omega_dot", args.omega_dot or sc.law.omega_dot)
             stem = stem_of(name, mode)
-            writing[0] = stem.with_name(stem.name + "_partial.npz")
             npz, js = exc.result.save(stem.with_name(stem.name + "_partial"))
             kept.extend([str(npz), str(js)])
-            _say(f"  wrote what {name} computed before it stopped: {npz}, {js}")
+            say(f"  wrote what {name} computed before it stopped: {npz}, {js}")
 
     try:
-        run_protocols(sc, omega_dot=args.omega_dot, protocols=names, progress=_say, on_done=save, on_error=failure)
+        run_protocols(sc, omega_dot=args.omega_dot, protocols=names, progress=say, on_done=save, on_error=failure)
     except RunsInterrupted as exc:
         exc.kept = list(kept)
         raise
-    except OSError as exc:
-        unsaved = [n for n in names if n not in saved and n not in failed]
-        per_run = est.bytes_per_run + (est.csv_bytes() if args.csv else 0)
-        raise _WriteFailed(exc, exc.filename or writing[0], saved, unsaved, per_run * len(unsaved)) from exc
+    except OutputError as exc:             # disk full, read-only...: say what was saved and what was not
+        exc.saved = list(dict.fromkeys(kept + written))
+        exc.not_saved = [n for n in names if n not in saved_runs and n not in failed]
+        raise
     if failed:
         _warn(f"symform simulate: {len(failed)} run(s) failed while running: {', '.join(failed)} "
               f"(what they computed is kept as *_partial files)")
@@ -239,7 +235,7 @@ def _subparser(sub, name: str, help: str, description: str):
                           formatter_class=argparse.RawDescriptionHelpFormatter)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="symform", description="Distributed attitude control of quadrotor "
                                 "formations: simulate, verify and report, built symbolically once.",
                                 epilog=EXIT_STATUS, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -256,6 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--strict", action="store_true",
                    help="exit 1 when a check fails (the step-size check, a required claim of the audit)")
     r.add_argument("--force", action="store_true", help="run even beyond the size and time limits (symform.budget)")
+    r.add_argument("--quiet", action="store_true", help="print nothing but errors")
     r.set_defaults(func=_cmd_report)
 
     s = _subparser(sub, "simulate", "simulate a scenario and save the traces",
@@ -266,8 +263,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--protocol", action="append", help="protocol to run (repeatable; default: all)")
     s.add_argument("--omega-dot", choices=OMEGA_DOT.choices, help="override the Omega_id' mode")
     s.add_argument("--out", default="out", help="output directory (default: out)")
-    s.add_argument("--csv", action="store_true", help="also write CSV (columns named by signal, with units)")
+    s.add_argument("--csv", action="store_true", help="also write CSV")
+    s.add_argument("--format", choices=["npz", "mat", "nc", "csv"], default="npz",
+                   help="trace format (default npz, uncompressed; mat: MATLAB; nc: netCDF; symform.traceio)")
     s.add_argument("--force", action="store_true", help="run even beyond the size and time limits (symform.budget)")
+    s.add_argument("--quiet", action="store_true", help="print nothing but errors")
     s.set_defaults(func=_cmd_simulate)
 
     c = _subparser(sub, "scenario", "show or list scenarios", "Show a scenario as TOML, or list the built-in ones.")
@@ -282,9 +282,11 @@ def build_parser() -> argparse.ArgumentParser:
     lst.set_defaults(func=_cmd_scenario_list)
 
     # subcommands that live with their subsystem (verify, codegen): each module has register(sub)
+    # ``command`` (the one being run): import only the extensions needed to parse it, so that
+    # `symform simulate` does not import SymPy through symform.verify (issue 11)
     import importlib
 
-    for mod in EXTENSIONS:
+    for mod in EXTENSIONS if command not in sub.choices else ():
         try:
             module = importlib.import_module(mod)
         except ImportError as exc:
@@ -292,6 +294,8 @@ def build_parser() -> argparse.ArgumentParser:
                 raise                    # a broken module must not hide behind a missing one
             continue
         module.register(sub)
+        if command is not None and command in sub.choices:
+            break
     for parser in sub.choices.values():  # one exit-status convention, in every --help
         parser.epilog = EXIT_STATUS
         parser.formatter_class = argparse.RawDescriptionHelpFormatter
@@ -299,7 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 #: Modules that add a subcommand through ``register(subparsers)``.
-EXTENSIONS = ("symform.verify.cli", "symform.codegen.cli")
+EXTENSIONS = ("symform.sweep_cli", "symform.verify.cli", "symform.codegen.cli", "symform.gains_cli")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -316,32 +320,12 @@ def main(argv: list[str] | None = None) -> int:
         0 ran; 1 failed while running (or ``--strict`` and a check failed); 2 bad input;
         130 interrupted.
     """
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(next((a for a in argv if not a.startswith("-")), None))
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
     with warnings_as_lines(f"symform {args.command}"):
         return _run(args, t0)
-
-
-def _write_failed_words(command: str, exc: OSError, path, saved=(), unsaved=(), needed=None) -> list[str]:
-    from .budget import human_bytes
-
-    where = exc.filename or path
-    lines = [f"symform {command}: error: could not write {where or 'a result file'}: {exc.strerror or exc}"]
-    if exc.errno == errno.ENOSPC and where is not None:
-        try:
-            free = shutil.disk_usage(Path(where).parent).free
-        except OSError:
-            free = None
-        if needed:
-            lines.append(f"symform {command}: the file system is full: about {human_bytes(needed)} more is needed for "
-                         f"the runs not saved" + (f" ({human_bytes(free)} free now)" if free is not None else ""))
-        else:
-            lines.append(f"symform {command}: the file system is full"
-                         + (f" ({human_bytes(free)} free now)" if free is not None else ""))
-    if saved or unsaved:
-        lines.append(f"symform {command}: saved: {', '.join(saved) or 'none'}; not saved: {', '.join(unsaved) or 'none'}")
-    return lines
 
 
 def _run(args, t0: float) -> int:
@@ -350,13 +334,16 @@ def _run(args, t0: float) -> int:
     except SymformError as exc:
         _warn(f"symform {args.command}: error: {exc}")
         return 2
-    except _WriteFailed as exc:
-        for line in _write_failed_words(args.command, exc.exc, exc.path, exc.saved, exc.unsaved, exc.needed):
-            _warn(line)
-        return 1
-    except OSError as exc:               # a file that could not be written while running (bad paths exit 2 earlier)
-        for line in _write_failed_words(args.command, exc, getattr(args, "out", None)):
-            _warn(line)
+    except OSError as exc:
+        failed = as_output_error(exc)      # the machine: disk full, no permission, read-only -> 1
+        if failed is None:                 # anything else about a path the user gave: bad input -> 2
+            _warn(f"symform {args.command}: error: {exc}")
+            return 2
+        _warn(f"symform {args.command}: error: {failed}")
+        for path in failed.saved:
+            _warn(f"symform {args.command}: saved {path}")
+        if failed.not_saved:
+            _warn(f"symform {args.command}: not saved: {', '.join(failed.not_saved)}")
         return 1
     except KeyboardInterrupt as exc:
         kept = list(getattr(exc, "kept", []) or [])

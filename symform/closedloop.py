@@ -2,7 +2,8 @@
 
 The coupling enters only through weighted neighbour sums (``s_theta = sum_j a_ij Theta_j``
 and the like), formed as sparse products ``Theta A^T`` of 3 x N matrices, so the symbolic
-size is linear in N (see TRAPS.md: a flat expression does not scale).
+size is linear in N (a flat SX expression does not scale: at N = 256 drones it gave ~300k lines of C, 138 s and
+2.4 GB to compile, and ran slower per step).
 
 Neighbour accelerations and the algebraic loop
 ----------------------------------------------
@@ -405,7 +406,7 @@ class Formation:
             base = _coriolis_matrix(omega, J) + d
             G = ca.DM(1.0 / J) if eff is None else ca.DM(1.0 / J) * eff
         else:                                                       # what it computes
-            d_hat = X[st.slice("d_hat"), :] if self.config.observer else ca.MX.zeros(3, n)
+            d_hat = X[st.slice("d_hat"), :] if "d_hat" in st else ca.MX.zeros(3, n)   # the law's estimate
             base = _coriolis_matrix(omega_m, J) + d_hat
             G = ca.DM(1.0 / J)
         s_domega, residual = jacobi_sweeps(q, g, base, G, ca.DM(pr("u_lower")), ca.DM(pr("u_upper")), WT, self.sweeps)

@@ -59,7 +59,7 @@ def _metrics_doc(runs: dict[str, Run]) -> dict:
 
 def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None] | None = say,
           realisable: bool = True, step_check_runs: bool = True, verify: bool = True,
-          verify_points: int = 2000) -> ReportFiles:
+          verify_points: int = 2000, gains_bounds: bool | None = None) -> ReportFiles:
     """Run the study and write the report.
 
     Parameters
@@ -73,17 +73,35 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
         Also run the ``estimated`` mode / the half-step check (both on by default).
     verify : bool
         Run the derivation audit (:mod:`symform.verify.audit`) and write ``verification.json``.
+    gains_bounds : bool, optional
+        Add the "Gain feasibility" and "Bounds" sections and write ``feasibility.json`` and
+        ``bounds.json`` (:mod:`symform.report.gains_md`; a gain design is simulated for them).
+        Default: as ``verify``.
 
     A scenario with ``[[faults]]`` also gets a "Faults" section (:mod:`symform.report.faults`:
     the metrics after the fault beside fault-free runs, the unreachable followers, a figure);
     a run of it that diverges or leaves its envelope is reported there instead of stopping the
     report; the audit's along-the-trajectory checks, which concern the fault-free loop, are
     skipped. On Ctrl-C the metrics of the runs that finished are written to ``interrupted.json``
-    (the previous report files are left intact: every file is written atomically).
+    (the previous report files are left intact). The report is written to a folder beside
+    ``out`` and swapped in whole (:func:`symform.fileio.staged_dir`): a reader, a second report
+    writing the same folder, or a kill at any point sees the previous report or the new one,
+    never a mixture.
     """
+    from ..fileio import staged_dir
+
     say = progress or (lambda s: None)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    final = Path(out)
+    with staged_dir(final) as stage:
+        files = _build(scenario, stage, final, say, realisable, step_check_runs, verify, verify_points, gains_bounds)
+    moved = lambda p: final / Path(p).relative_to(stage)          # noqa: E731 - the paths after the swap
+    return ReportFiles(final, moved(files.markdown), moved(files.metrics), tuple(moved(f) for f in files.figures),
+                       files.failed_checks)
+
+
+def _build(scenario: Scenario, out: Path, final: Path, say, realisable, step_check_runs, verify,
+           verify_points, gains_bounds=None) -> ReportFiles:
+    """The body of :func:`build`, writing into ``out`` (the stage folder); ``final`` gets ``interrupted.json``."""
     t_start = time.perf_counter()
     sim = scenario.sim
     say(f"symform report: scenario {scenario.name!r}, {len(scenario.protocols)} protocols, "
@@ -102,7 +120,9 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
         except RunsInterrupted as exc:
             finished[key] = exc.finished
             exc.finished = {f"{k}/{n}": r for k, rs in finished.items() for n, r in rs.items()}
-            exc.kept = [str(write_text(out / "interrupted.json", json.dumps(
+            from ..fileio import make_dir
+
+            exc.kept = [str(write_text(make_dir(final) / "interrupted.json", json.dumps(
                 {"scenario": scenario.name, "interrupted": True, "note": "metrics of the runs that finished "
                  "before Ctrl-C; the other report files are those of the previous complete report, if any",
                  "stages": {k: _metrics_doc(rs) for k, rs in finished.items()}}, indent=1) + "\n"))]
@@ -137,17 +157,27 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
         audit = audit_mod.run(scenario, n=verify_points, trajectory=traj, progress=say)
         audit.write(out / "verification.json")
 
+    gains_text = ""
+    if (verify if gains_bounds is None else gains_bounds) and "SIDO" in main and not scenario.faults:       # feasibility.json, bounds.json (symform.gains)
+        from .gains_md import paper_sections
+
+        gains_text = paper_sections(scenario, main["SIDO"].result, out, progress=say)
+
     say("writing figures")
     figs = _figures(scenario, main, out)
     metrics_path = write_text(out / "metrics.json", json.dumps(_metrics_json(scenario, main, real, fault_doc, checks),
                                                                indent=1, sort_keys=False) + "\n")
     text = _markdown(Context(scenario, main, fine, real, checks, figs, time.perf_counter() - t_start, audit,
                              fault_doc))
+    if gains_text:                           # issue 10's sections (symform.report.gains_md), before the figures
+        text = (text.replace("\n## Figures", "\n" + gains_text + "\n## Figures", 1) if "\n## Figures" in text
+                else text + gains_text)
     md_path = write_text(out / "report.md", text)
     from .html import write_html
 
     html_path = write_html(md_path)
-    say(f"wrote {md_path}, {html_path.name} and {metrics_path.name} in {time.perf_counter() - t_start:.0f} s")
+    say(f"wrote {final / md_path.name}, {html_path.name} and {metrics_path.name} in "
+        f"{time.perf_counter() - t_start:.0f} s")
     failed = []
     if checks and not all(c.ok for c in checks):
         failed.append("the step-size check (dt against dt/2)")
