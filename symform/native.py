@@ -30,6 +30,7 @@ Deleting the cache is always safe. ``SYMFORM_CC`` names another compiler.
 """
 from __future__ import annotations
 
+import contextvars
 import ctypes
 import errno
 import hashlib
@@ -63,6 +64,10 @@ __all__ = ["FLAGS", "NativeUnavailable", "BuildInfo", "NativeLoop", "cache_dir",
 #: no fused multiply-adds the virtual machine would not do either (gcc contracts by default
 #: where the target has FMA, e.g. aarch64), so both paths round alike on every platform.
 FLAGS = ("-O3", "-ffp-contract=off", "-shared", "-fPIC", "-fno-semantic-interposition")
+
+#: ``notice(function name, source bytes)``, called just before gcc starts on a library that is not
+#: in the cache (set by callers that tell the user, e.g. :func:`symform.study.run_protocols`).
+COMPILE_NOTICE: contextvars.ContextVar = contextvars.ContextVar("symform_compile_notice", default=None)
 
 #: Seconds a compile may take before it is abandoned (and the VM used instead).
 COMPILE_TIMEOUT = 600
@@ -348,6 +353,9 @@ def _locked_build(folder: Path, stem: str, key: str, cc: str, src: str, flags) -
                 p.unlink()
             except FileNotFoundError:
                 pass
+        notice = COMPILE_NOTICE.get()
+        if notice is not None:                         # a caller that says so (symform.study): this can take a while
+            notice(stem, len(src))
         _build(cc, src, lib, flags, folder, key)
         return lib, False
 

@@ -136,6 +136,8 @@ def stage_printer(quiet: bool = False, stream: IO | None = None):
         return lambda message: None
     out = stream if stream is not None else sys.stdout
 
+    from .console import say as line
+
     def say(message: str) -> None:
-        print(message, file=out, flush=True)
+        line(message, file=out)          # one write under a lock: lines of parallel runs never interleave
     return say

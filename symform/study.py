@@ -17,6 +17,7 @@ import numpy as np
 
 from . import metrics as metrics_mod
 from .errors import IntegrationError
+from .interrupts import deferred_interrupt
 from .scenario import Scenario
 from .simulate import SimulationResult, native_loop, resolve_backend, simulate
 
@@ -50,6 +51,10 @@ class RunsInterrupted(KeyboardInterrupt):
         self.finished = finished
         self.pending = pending
         self.kept = list(kept or [])
+
+
+#: Seconds between two progress lines of one long run (the first after that long).
+PROGRESS_EVERY = 10.0
 
 
 class _Cancelled(Exception):
@@ -93,22 +98,28 @@ def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float
     jobs = []
     for name in names:                      # symbolic builds: in this thread, one at a time
         plan = scenario.plan(name, dt=step, sample_every=every, backend=backend, **changes)
-        native_ok = sim.method != "cvodes" and backend != "vm" and (
-            native_loop(*plan.loop_args(), required=(backend == "native"), envelope=plan.envelope) is not None)
+        native_ok = sim.method != "cvodes" and backend != "vm" and _compiled(plan, name, backend, progress)
         jobs.append((name, plan, native_ok))
     if workers is None:
         workers = min(len(jobs), os.cpu_count() or 1)
     parallel = workers > 1 and len(jobs) > 1 and all(ok for *_, ok in jobs)
     stop = threading.Event()
 
-    def segment(_fraction, _message):
-        if stop.is_set():
-            raise _Cancelled()
-
     def one(job):
         name, plan, _ = job
         mode = plan.formation.config.omega_dot
         t0 = time.perf_counter()
+        last = [t0]
+
+        def segment(fraction, message):     # between segments of the run (a twentieth at most)
+            if stop.is_set():
+                raise _Cancelled()
+            now = time.perf_counter()
+            if progress and fraction < 1 and now - last[0] >= PROGRESS_EVERY:   # long runs say where they are
+                last[0] = now
+                progress(f"        {name}: {fraction:.0%} ({message}), about "
+                         f"{(now - t0) * (1 - fraction) / fraction:.0f} s left")
+
         if progress:
             progress(f"  {name:5s} Omega_id' {mode:9s} dt={step:g} s: {sim.steps * sim.dt / step:.0f} steps ...")
         try:
@@ -136,17 +147,28 @@ def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float
     if not parallel:
         try:
             for job in jobs:
-                finish(*one(job))
+                out = one(job)
+                with deferred_interrupt():   # a computed run is saved even if Ctrl-C comes meanwhile
+                    finish(*out)
         except KeyboardInterrupt:
             raise RunsInterrupted(dict(done), [n for n in names if n not in done]) from None
         return {n: done[n] for n in names if n in done}
     pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="symform-protocol")
+    futures = {}
     try:
-        futures = [pool.submit(one, job) for job in jobs]
+        futures = {pool.submit(one, job): job[0] for job in jobs}
         for fut in as_completed(futures):
-            finish(*fut.result())
+            with deferred_interrupt():
+                finish(*fut.result())
     except KeyboardInterrupt:
         stop.set()
+        try:
+            with deferred_interrupt():       # runs that finished computing meanwhile are saved too
+                for fut, name in futures.items():
+                    if name not in done and fut.done() and not fut.cancelled() and fut.exception() is None:
+                        finish(*fut.result())
+        except KeyboardInterrupt:            # a second Ctrl-C: stop saving, still report what was saved
+            pass
         pool.shutdown(wait=False, cancel_futures=True)
         raise RunsInterrupted(dict(done), [n for n in names if n not in done]) from None
     except BaseException:
@@ -155,6 +177,28 @@ def run_protocols(scenario: Scenario, *, omega_dot: str | None = None, dt: float
         raise
     pool.shutdown(wait=True)
     return {n: done[n] for n in names if n in done}
+
+
+def _compiled(plan, name, backend, progress) -> bool:
+    """The compiled loop of one run is there (built now or from the cache); says so when it compiles."""
+    from . import native
+
+    t0 = time.perf_counter()
+
+    def notice(function, size):
+        if progress:
+            progress(f"  {name:5s} compiling the simulation to C ({size / 1e6:.1f} MB of source; the first run of "
+                     f"this formation and step, cached afterwards) ...")
+
+    token = native.COMPILE_NOTICE.set(notice)
+    try:
+        loop = native_loop(*plan.loop_args(), required=(backend == "native"), envelope=plan.envelope)
+    finally:
+        native.COMPILE_NOTICE.reset(token)
+    if loop is not None and progress and not loop.info.cached:
+        progress(f"        compiled in {time.perf_counter() - t0:.1f} s (gcc {loop.info.compile_s:.1f} s), "
+                 f"cached in {loop.info.library.parent}")
+    return loop is not None
 
 
 #: Tolerances of the step-size check, stated before looking at the numbers.
