@@ -494,8 +494,10 @@ def test_simulate_on_a_full_disk_says_what_was_saved_and_exits_1(tmp_path):
         err = r.stderr.strip().splitlines()
         assert all(line.startswith("symform simulate: ") for line in err), err   # no traceback, no source lines
         reason = "No space left on device" if kind == "tmpfs" else "File too large"
-        assert f"symform simulate: error: cannot write {out}/" in err[0] and reason in err[0], err
-        assert "free there" in err[0]
+        error = [line for line in err if line.startswith("symform simulate: error: ")]
+        assert len(error) == 1, err                       # one error line (a load-time note may precede it)
+        assert f"symform simulate: error: cannot write {out}/" in error[0] and reason in error[0], err
+        assert "free there" in error[0]
         assert any(line.startswith("symform simulate: not saved: ") for line in err), err
         for line in err:
             if line.startswith("symform simulate: saved "):

@@ -93,6 +93,7 @@ def test_certificate_of_the_user_law_expands_to_zero(sc, der):
         assert all(x >= 0 for x in d["D"]) and sp.expand(d["identity"]) == 0
 
 
+@pytest.mark.slow   # ~7 min of SymPy on the curved virtual control (measured on a loaded 2-core machine)
 def test_cannot_certify_says_why(sc):
     """A candidate that is not quadratic, and error dynamics that are not affine: named, not certified."""
     quartic = CFG.with_(definition=HALF_K.with_(lyapunov=lambda s: ca.sumsqr(s.e_theta) ** 2 + ca.sumsqr(s.e_omega)))
