@@ -266,3 +266,86 @@ def compute(result, window_start: float | None = None,
     return Metrics(protocol=result.protocol, window=(float(edges[first]), float(edges[w_end])), dt=result.dt,
                    horizon=result.horizon, steps=int(n_all), dtilde_threshold=float(dtilde_threshold),
                    drones=tuple(drones))
+
+
+# ---------------------------------------------------------------------- transient (whole run)
+#: Default threshold of the settling time: 1 % of the paper's leader amplitude (0.2 rad), rad.
+DEFAULT_SETTLE_THRESHOLD = 2e-3
+
+
+@dataclass(frozen=True)
+class DroneTransient:
+    """Transient metrics of one drone over the **whole** run (the paper's tables are steady-state).
+
+    ``peak_error``: max_t |Theta_ik - Theta_0k| per axis (rad); ``peak_error_time``: start of the
+    stored interval holding it (s); ``settling_time``: end of the last stored interval in which
+    max_k |Theta_ik - Theta_0k| exceeded the threshold (0 if never; None if still in the last
+    interval), s; ``peak_torque``: max_t |U_ik| commanded per axis (N m); ``peak_torque_ratio``:
+    that over the axis's bound max(|lower_k|, |upper_k|).
+    """
+
+    drone: int
+    peak_error: tuple
+    peak_error_time: float
+    settling_time: float | None
+    peak_torque: tuple
+    peak_torque_ratio: tuple
+
+    def to_dict(self) -> dict:
+        return {"peak_error": list(self.peak_error), "peak_error_time": self.peak_error_time,
+                "settling_time": self.settling_time, "peak_torque": list(self.peak_torque),
+                "peak_torque_ratio": list(self.peak_torque_ratio)}
+
+
+@dataclass(frozen=True)
+class Transient:
+    """Transient metrics of one run (see :class:`DroneTransient`)."""
+
+    protocol: str
+    settle_threshold: float
+    drones: tuple = ()
+
+    def drone(self, i: int) -> DroneTransient:
+        return self.drones[i - 1]
+
+    def to_dict(self) -> dict:
+        return {"protocol": self.protocol, "settle_threshold": self.settle_threshold,
+                "drones": {str(d.drone): d.to_dict() for d in self.drones}}
+
+
+def transient(result, settle_threshold: float = DEFAULT_SETTLE_THRESHOLD, bounds=None) -> Transient:
+    """Peak tracking error, settling time and peak commanded torque per drone, over the whole run.
+
+    Read from the per-step aggregates (``track_max``, ``u_cmd_max``), so maxima are true
+    per-step maxima however the run was decimated. ``bounds``: ``(lower, upper)`` of shape
+    (N, 3) in N m for the torque ratio (default: the result's formation bounds, from its
+    metadata ``formation`` if present; otherwise the ratio is NaN).
+    """
+    if not (isinstance(settle_threshold, (int, float)) and np.isfinite(settle_threshold) and settle_threshold > 0):
+        raise ParameterError(f"settle_threshold: expected a positive number (rad), received {settle_threshold!r}")
+    edges = result.chunk_edges
+    tmax = result.aggregate("track_max")                  # (n_c, N, 3)
+    umax = result.aggregate("u_cmd_max")
+    if bounds is None:
+        f = getattr(result, "formation", None)
+        bounds = f.bounds() if f is not None else None
+    scale = None
+    if bounds is not None:
+        lo, hi = (np.asarray(b, dtype=float) for b in bounds)
+        scale = np.maximum(np.abs(lo), np.abs(hi))
+    drones = []
+    for i in range(result.n):
+        per_chunk = tmax[:, i, :].max(axis=1)
+        above = np.nonzero(per_chunk > settle_threshold)[0]
+        if len(above) == 0:
+            settle = 0.0
+        elif above[-1] == len(per_chunk) - 1:
+            settle = None
+        else:
+            settle = float(edges[above[-1] + 1])
+        peak = tmax[:, i, :].max(axis=0)
+        pt = umax[:, i, :].max(axis=0)
+        ratio = pt / scale[i] if scale is not None else np.full(3, np.nan)
+        drones.append(DroneTransient(i + 1, tuple(map(float, peak)), float(edges[int(np.argmax(per_chunk))]),
+                                     settle, tuple(map(float, pt)), tuple(map(float, ratio))))
+    return Transient(result.protocol, float(settle_threshold), tuple(drones))
