@@ -552,9 +552,9 @@ def lip_premises(scenario, runs: dict, long_run, window: float) -> list[Premise]
     # Lemma 1's P: a lower bound from the difference quotients of Xi (mean-value inequality)
     xi = sig["xi"]
     q = {}
-    for k in (1, 2, 4, 8):
+    for k in (k for k in (1, 2, 4, 8) if k < len(xi)):
         q[k * h] = float(np.max(np.abs(xi[k:] - xi[:-k])) / (k * h))
-    P_lo = max(q.values())
+    P_lo = max(q.values()) if q else float("nan")
     P_dd = float(np.max(np.abs(sig["d_ddot"])))
     g = scenario.gains
     h1 = min(min(x.h1) for x in g)
