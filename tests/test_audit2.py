@@ -231,3 +231,37 @@ def test_report_sections_escape_pipes(tiny):
     table = "\n".join(md.verdict_table(audit_rows=None, metrics=m, transients=tr, premises=prem))
     assert "within saturation bounds" in table and "premises of Lemma 1" in table
     assert "D̃ reaching zero" in table
+
+
+def test_for_report_extras_on_a_tiny_scenario(tiny):
+    from symform.study import run_protocols
+    from symform.verify import second
+
+    runs = run_protocols(tiny, omega_dot="exact", backend="vm")
+    ex = second.for_report(tiny, runs, long_horizon=0.04, alpha=1.0, backend="vm", xi_points=2)
+    assert set(ex.transients) == set(runs)
+    assert ex.longrun is not None and ex.longrun.horizon == 0.04
+    assert not any(p.name.startswith(("L1_gains", "L2_input")) for p in ex.premises)   # measured ones skipped
+    s = md.statement_auxiliary({p: r.metrics for p, r in runs.items()}, ex.transients)
+    assert s == ""        # TINY has no IDO: the statement needs SIDO and IDO
+    b = md.statement_bound(ex.longrun)
+    assert "measured over" in b and ex.longrun.ultimate_verdict in b
+    assert "grows" in md.statement_dtilde(runs["SIDO"].metrics, ex.longrun)
+
+
+def test_statement_auxiliary_follows_the_numbers():
+    from types import SimpleNamespace as NS
+
+    def mets(pct, last):
+        d = NS(drone=2, saturation_violation_pct=pct, last_violation_time=last)
+        return NS(drone=lambda i: d)
+
+    def tr(peak):
+        return NS(drones=[NS(peak_torque=(peak, 0.0, 0.0))])
+
+    s = md.statement_auxiliary({"SIDO": mets(0.0145, 0.0029), "IDO": mets(0.218, 0.0437)},
+                               {"SIDO": tr(0.623), "IDO": tr(1.29), "COM": tr(1.29)})
+    assert "does not clip U" in s and "shortens and shrinks" in s and "0.623" in s and "43.7 ms" in s
+    s = md.statement_auxiliary({"SIDO": mets(0.0, None), "IDO": mets(0.2, 0.04)},
+                               {"SIDO": tr(2.0), "IDO": tr(1.0)})
+    assert "keeps SIDO's commanded torque within its bounds" in s and "shortens the saturated" in s

@@ -345,9 +345,15 @@ def statement_auxiliary(metrics: dict, transients: dict) -> str:
     s, i = metrics["SIDO"].drone(d), metrics["IDO"].drone(d)
     pk = {p: max(max(x.peak_torque) for x in transients[p].drones) for p in transients}
     others = [p for p in ("IDO", "COM") if p in pk]
-    return (f"The auxiliary system does not clip U — SIDO's commanded torque still leaves its bounds "
-            f"({fmt(s.saturation_violation_pct)} % of the steps, drone {d}) — but it shortens and shrinks the "
-            f"saturated transient: SIDO's peak commanded |U| is {fmt(pk['SIDO'])} N·m against "
+    smaller = pk["SIDO"] < pk["IDO"]
+    shorter = (s.last_violation_time or 0) < (i.last_violation_time or 0)
+    effect = ("shortens and shrinks the saturated transient" if smaller and shorter else
+              "shrinks the saturated transient" if smaller else "shortens the saturated transient" if shorter else
+              "neither shrinks nor shortens the saturated transient here")
+    clip = ("does not clip U — SIDO's commanded torque still leaves its bounds "
+            f"({fmt(s.saturation_violation_pct)} % of the steps, drone {d}) — but it"
+            if s.saturation_violation_pct > 0 else "keeps SIDO's commanded torque within its bounds here, and")
+    return (f"The auxiliary system {clip} {effect}: SIDO's peak commanded |U| is {fmt(pk['SIDO'])} N·m against "
             + ", ".join(f"{fmt(pk[p])} for {p}" for p in others)
             + f", its violations {fmt(s.saturation_violation_pct)} % against {fmt(i.saturation_violation_pct)} % "
             f"(IDO), the last at {fmt((s.last_violation_time or 0) * 1e3)} ms against "

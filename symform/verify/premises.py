@@ -407,7 +407,7 @@ def lemma1_gains(h1: float, h2: float, P: float) -> tuple[bool, float, float]:
 
 # ---------------------------------------------------------------------- all premises
 def premises(scenario, runs: dict | None = None, *, long_run=None, window: float = 10.0,
-             xi_points: int = 20, exact: bool = True, every: int = 1) -> list[Premise]:
+             xi_points: int = 20, exact: bool = True, measured: bool = True) -> list[Premise]:
     """Every premise of Assumptions 1-4 and Lemmas 1-4 for ``scenario``.
 
     Parameters
@@ -420,6 +420,10 @@ def premises(scenario, runs: dict | None = None, *, long_run=None, window: float
         A longer SIDO run for the growth of the signals with time.
     window : float
         Width (s) of the windows over which suprema are compared.
+    measured : bool
+        Include the premises measured by automatic differentiation along the SIDO run
+        (Lemma 1's P and gains, Lemma 2's L, Lemma 4's E~_Theta): about a minute for a 20 s
+        run; without them only the a priori premises and Assumption 3 are checked.
     """
     runs = runs or {}
     out: list[Premise] = []
@@ -532,7 +536,7 @@ def premises(scenario, runs: dict | None = None, *, long_run=None, window: float
         "Xi of the observer (depends on mu_1, hence on the differentiator's output lambda_0 through the loop)",
         "cannot hold" if probe["non_lipschitz"] else "undecided", ex, num, probe["min_ratio"], words,
         "a priori (the closed loop's expressions, generic gains and states)", data=probe))
-    return out + lip_premises(scenario, runs, long_run, window)
+    return out + (lip_premises(scenario, runs, long_run, window) if measured else [])
 
 
 def lip_premises(scenario, runs: dict, long_run, window: float) -> list[Premise]:
