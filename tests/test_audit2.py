@@ -245,8 +245,9 @@ def test_for_report_extras_on_a_tiny_scenario(tiny):
     s = md.statement_auxiliary({p: r.metrics for p, r in runs.items()}, ex.transients)
     assert s == ""        # TINY has no IDO: the statement needs SIDO and IDO
     b = md.statement_bound(ex.longrun)
-    assert "measured over" in b and ex.longrun.ultimate_verdict in b
-    assert "grows" in md.statement_dtilde(runs["SIDO"].metrics, ex.longrun)
+    assert "measured over" in b and f"**{ex.longrun.ultimate_verdict}**" in b
+    words = md.statement_dtilde(runs["SIDO"].metrics, ex.longrun)
+    assert ("it grows" in words) == (ex.longrun.growth > 1.5)     # the wording follows the measured growth
 
 
 def test_statement_auxiliary_follows_the_numbers():

@@ -225,10 +225,9 @@ def symmetry_section(results: list, table_rows: list, forced: list) -> list[str]
         L.append("**No symmetry holds exactly, so the model forces no two table entries to be equal.** "
                  "Roll ↔ pitch (J_x = J_y, the same gains, leader, disturbance and initial state) is broken only by "
                  "the Coriolis term F, which changes sign under the swap; with yaw reflected it would be restored, but "
-                 "the leader's and the disturbance's yaw components are not odd. The high gains leave F's effect "
-                 "small, so roll and pitch come out nearly equal; yaw (J_z ≠ J_x, its own bounds) differs through "
-                 "the saturated transient only, because the law cancels F and G exactly and the error dynamics "
-                 "(A, B of the Lyapunov section) are the same on every axis.")
+                 "the leader's and the disturbance's yaw components are not odd. Unsaturated, the law cancels F and G "
+                 "(the error dynamics A, B of the Lyapunov section are the same on every axis; only ΔU enters with "
+                 "1/J), so near-equal entries are expected — the table below gives the measured spreads.")
     if table_rows:
         L += ["", "Spread across roll, pitch and yaw of each Table 1 entry ((max − min)/max), ours against the paper's:",
               "", "| protocol | drone | ours (r, p, y) | spread | roll–pitch | paper (r, p, y) | spread | roll–pitch |",
@@ -238,8 +237,11 @@ def symmetry_section(results: list, table_rows: list, forced: list) -> list[str]
                      f"{r['ours_spread'] * 100:.2g} % | {r['ours_roll_pitch'] * 100:.2g} % | "
                      f"{', '.join(fmt(x) for x in r['paper'])} | {r['paper_spread'] * 100:.2g} % | "
                      f"{r['paper_roll_pitch'] * 100:.2g} % |")
-        L += ["", "The paper's entries differ by 3–17 % between axes, with no pattern a symmetry of its own scenario "
-              "explains (roll and pitch differ as much as roll and yaw)."]
+        ps = [r["paper_spread"] * 100 for r in table_rows]
+        prp = [r["paper_roll_pitch"] * 100 for r in table_rows]
+        os_ = [r["ours_spread"] * 100 for r in table_rows]
+        L += ["", f"The paper's entries differ by {min(ps):.2g}–{max(ps):.2g} % between axes (roll–pitch "
+              f"{min(prp):.2g}–{max(prp):.2g} %); ours by {min(os_):.2g}–{max(os_):.2g} %."]
     L.append("")
     return L
 
@@ -312,9 +314,12 @@ def long_horizon_section(lr) -> list[str]:
          "|---|" + "---|" * len(lr.window_ends)]
     for p, v in lr.dtilde.items():
         L.append(f"| {p} | " + " | ".join(fmt(x) for x in v) + " |")
-    L += ["", f"**|D̃| grows with the horizon**: SIDO's largest window value is ×{lr.growth:.2g} its value in the window "
-          "ending at 20 s. Its cause is in the premises: the disturbance's frequency depends on the attitude "
-          "(sin(φ t)), so Ḋ grows like t and D̈ like t² (A2_derivative_*), and no gains can satisfy Lemma 1 on an "
+    grows = lr.growth > 1.5
+    L += ["", (f"**|D̃| grows with the horizon**: SIDO's largest window value is ×{lr.growth:.2g} its value in the "
+               f"window ending at {lr.reference:g} s. " if grows else
+               f"SIDO's largest window value is ×{lr.growth:.2g} its value in the window ending at {lr.reference:g} s. ")
+          + "The premises say why it need not stay bounded: where the disturbance's frequency depends on the attitude "
+          "(sin(φ t)), Ḋ grows like t and D̈ like t² (A2_derivative_*), and no constant gains satisfy Lemma 1 on an "
           "unbounded horizon.", "",
           "**The ultimate bound, checked as one.** Corrected bound √(4γ/α)/σ_min with γ = Σ_i (D̃bar_i² + "
           "‖G_i‖² ΔŪ_i²)/2, α = " + f"{lr.alpha:.6g} ({lr.alpha_source}), against the measured max ‖Θ̄ − Θ̄₀‖ over "
@@ -370,9 +375,9 @@ def statement_bound(lr, measured_20: float | None = None) -> str:
             f"measured over [{b20['T'] / 2:g}, {b20['T']:g}] s only (sup‖D̃_i‖ = {fmt(b20['window']['dtilde_bar'])}, "
             f"ΔŪ = {fmt(b20['window']['du_bar'])}); with ΔŪ over the whole run ({fmt(b20['run']['du_bar'])} N·m) it is "
             f"{fmt(b20['run']['bound'])} rad (vacuous). Over {last['T']:g} s the window constant sup‖D̃_i‖ grows to "
-            f"{fmt(last['window']['dtilde_bar'])} and the bound to {fmt(last['window']['bound'])} rad: as an "
-            f"ultimate bound it **{lr.ultimate_verdict}** (no finite constant from the model bounds |D̃|); each value "
-            f"bounds the measured error only over its own interval.")
+            f"{fmt(last['window']['dtilde_bar'])} and the bound to {fmt(last['window']['bound'])} rad. Checked as an "
+            f"ultimate bound (one constant for all late times): **{lr.ultimate_verdict}** — no constant from the model "
+            f"bounds |D̃|, so each value bounds the measured error only over its own interval.")
 
 
 def statement_dtilde(metrics_sido, lr) -> str:
@@ -384,7 +389,9 @@ def statement_dtilde(metrics_sido, lr) -> str:
     out = f"|D̃| stays up to {fmt(dmax)} rad/s² over [{w0:g}, {w1:g}] s of this {w1:g} s run"
     if lr is not None and "SIDO" in lr.dtilde:
         vals = ", ".join(fmt(x) for x in lr.dtilde["SIDO"])
-        out += (f"; the paper gives no horizon, and on a {lr.horizon:g} s run it grows (max per {lr.width:g} s window: "
-                f"{vals} rad/s²)")
+        trend = (f"it grows (×{lr.growth:.2g} from the window ending at {lr.reference:g} s)" if lr.growth > 1.5 else
+                 f"it stays within ×{lr.growth:.2g} of the window ending at {lr.reference:g} s")
+        out += (f"; the paper gives no horizon, and on a {lr.horizon:g} s run {trend} (max per {lr.width:g} s "
+                f"window: {vals} rad/s²)")
     return out + "."
 

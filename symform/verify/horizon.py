@@ -75,7 +75,8 @@ class LongRun:
     bounds: list                 # bound_rows of SIDO
     alpha: float
     alpha_source: str
-    growth: float                # max |D~| of the last window / of the window ending at 20 s
+    growth: float                # largest window max |D~| / the one of the window ending at ``reference`` s
+    reference: float = 20.0
     result: object = field(default=None, repr=False)
 
     @property
@@ -96,6 +97,7 @@ class LongRun:
         return {"horizon": self.horizon, "width": self.width, "window_ends": self.window_ends.tolist(),
                 "dtilde": {k: v.tolist() for k, v in self.dtilde.items()}, "bounds": self.bounds,
                 "alpha": self.alpha, "alpha_source": self.alpha_source, "growth": self.growth,
+                "reference": self.reference,
                 "ultimate_verdict": self.ultimate_verdict,
                 "run_bound_vacuous": self.run_bound_vacuous}
 
@@ -123,5 +125,5 @@ def long_run(scenario, horizon: float = 100.0, width: float = 10.0, protocols=("
     first = dts.get("SIDO", next(iter(dts.values())))
     k20 = int(np.argmin(np.abs(ends - min(20.0, ends[-1]))))
     growth = float(np.nanmax(first) / first[k20]) if first[k20] > 0 else math.inf
-    return LongRun(float(horizon), float(width), ends, dts, rows, alpha, src, growth,
+    return LongRun(float(horizon), float(width), ends, dts, rows, alpha, src, growth, float(ends[k20]),
                    runs.get("SIDO").result if "SIDO" in runs else None)

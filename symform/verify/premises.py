@@ -259,7 +259,7 @@ def derivative_growth(disturbance, leader, order: int, horizons=(20.0, 100.0, 10
 
 
 # ---------------------------------------------------------------------- along a simulated run
-def trajectory_signals(formation, result, every: int = 1) -> dict:
+def trajectory_signals(formation, result, every: int = 1, fields=None) -> dict:
     """Per-drone signals the premises apply to, along a run, by automatic differentiation.
 
     Returns arrays of shape (m, N, 3) (``m`` samples, every ``every``-th stored one):
@@ -297,7 +297,7 @@ def trajectory_signals(formation, result, every: int = 1) -> dict:
         h2 = np.concatenate([np.asarray(g.h2) for g in formation.gains])
         eta = ca.vertcat(*[x[formation.layout.slice(i, "eta")] for i in range(1, n + 1)])
         outs["xi"] = D(mu1) + h1 * ca.sqrt(ca.fabs(mu1)) * ca.sign(mu1) + h2 * eta
-    names = list(outs)
+    names = [k for k in outs if fields is None or k in fields]
     f = ca.Function("premise_signals", [x, t], [outs[k] for k in names])
     idx = np.arange(0, len(result.time), max(1, int(every)))
     X = result.x[idx].T
@@ -575,7 +575,7 @@ def lip_premises(scenario, runs: dict, long_run, window: float) -> list[Premise]
         f"measured over [0, {t[-1]:g}] s (sup of D''; difference quotients of Xi on the stored samples)",
         data={"P_dd": P_dd, "xi_quotients": q, "P_xi_lower": P_lo}))
     # growth of P with the horizon
-    src = trajectory_signals(formation, long_run) if long_run is not None else sig
+    src = trajectory_signals(formation, long_run, fields=("d_ddot", "dtilde")) if long_run is not None else sig
     ends, sups = window_sups(src["time"], src["d_ddot"], window)
     _, dts = window_sups(src["time"], src["dtilde"], window)
     slope = float(np.polyfit(np.log(ends), np.log(np.maximum(sups, 1e-300)), 1)[0]) if len(ends) > 1 else 0.0
