@@ -36,7 +36,10 @@ def _v(word: str) -> str:
             "undecided": "undecided", "n/a": "—"}.get(word, word)
 
 
-def _link(key: str, prefix: str = "") -> str:
+def _link(key: str, prefix="") -> str:
+    """A link to a section; ``prefix`` is the file holding it, or a dict key -> file ('' : this file)."""
+    if isinstance(prefix, dict):
+        prefix = prefix.get(key, "")
     return f"[§]({prefix}#{ANCHORS[key]})"
 
 
@@ -69,13 +72,14 @@ DERIVATION = (
 
 
 def verdict_table(*, audit_rows: list[dict] | None, metrics: dict, transients: dict, premises: list,
-                  longrun=None, sens=None, audit_link: str = "", prefix: str = "") -> list[str]:
+                  longrun=None, sens=None, audit_link: str = "", prefix="") -> list[str]:
     """The report's opening table: each claim of the paper → verdict → the number → the section.
 
     ``metrics``: protocol -> :class:`~symform.metrics.Metrics` (exact mode, 20 s);
     ``transients``: protocol -> :class:`~symform.metrics.Transient`; ``audit_rows``: the
     derivation audit's ``verification.json`` rows (None: not run); ``audit_link``: where the
-    derivation audit lives (a Markdown link target).
+    derivation audit lives (a Markdown link target); ``prefix``: the file holding the linked
+    sections ('' this one), or a dict section key (:data:`ANCHORS`) -> file.
     """
     L = [f"## The paper's claims in one minute", "",
          "| claim of the paper | verdict | the number behind it | details |", "|---|---|---|---|"]
@@ -266,6 +270,17 @@ def sensitivity_section(sens) -> list[str]:
             mark = "**" if ratio >= 10 else ""
             L.append(f"| {p} | {cell(words)}{' (' + unit + ')' if unit else ''} | {fmt(lo)} | {fmt(hi)} | "
                      f"{mark}{fmt(ratio)}{mark} | `{cell(rlo)}` | `{cell(rhi)}` |")
+    big = []
+    base = sens.values[0]
+    for (o, v), vals in zip(sens.readings[1:], sens.values[1:]):
+        for p in protos:
+            for h in ("tracking_max", "dtilde_window", "violation_pct"):
+                a, b = vals[p][h], base[p][h]
+                if a > 0 and b > 0 and max(a / b, b / a) >= 10:
+                    big.append(f"`{o}={v}` moves {p}'s {HEADLINES[h][0].split(' (')[0]} ×{a / b:.2g} "
+                               f"({fmt(b)} → {fmt(a)})")
+    L += ["", ("**One reading moves a headline number by an order of magnitude or more:** " + "; ".join(big) + "."
+               if big else "No single reading moves a headline number by ×10 or more against this report's.")]
     L += ["", "Per reading (SIDO / IDO / COM worst tracking error max over the window, rad; violations %):", "",
           "| reading | SIDO tracking | IDO tracking | COM tracking | SIDO viol. % | IDO viol. % | COM viol. % | "
           "SIDO max \\|D̃\\| |", "|---|---|---|---|---|---|---|---|"]

@@ -296,20 +296,26 @@ def _trajectory_verdicts(scenario, cert, result, audit) -> list[Verdict]:
     audit.bounds = {"measured_max_window": measured, "paper_bound_window_constants": bound_paper_w,
                     "paper_bound_run_constants": bound_paper_all, "corrected_bound": bound_ours,
                     "sigma_min": sigma, "alpha_paper": a_p, "alpha_certified": alpha,
-                    "gamma_paper_window": gamma_w, "gamma_paper_run": gamma_p, "gamma_corrected": gamma_c}
+                    "gamma_paper_window": gamma_w, "gamma_paper_run": gamma_p, "gamma_corrected": gamma_c,
+                    "constants_window": [float(result.time[win][0]), float(result.time[-1])],
+                    "dtilde_bar_window": float(np.max(dbar_w)), "du_bar_window": float(np.max(ubar_w)),
+                    "du_bar_run": float(np.max(ubar))}
     out.append(statement(
         "tracking_bound", REF_BOUND, "inequality", "SIDO/exact", measured <= bound_paper_w,
         f"measured max ||Theta - Theta_0|| over the window = {measured:.3g} rad. Paper's bound with the window's "
         f"constants (Delta U-bar = {np.max(ubar_w):.3g}): {bound_paper_w:.3g} rad; with the whole run's constants "
         f"(Delta U-bar = {np.max(ubar):.3g} N m): {bound_paper_all:.3g} rad (true but vacuous). Corrected bound "
-        f"sqrt(4 gamma/alpha)/sigma_min with gamma including D~ (sup |D~| in the window = {np.max(dbar_w):.3g}) "
-        f"and Lemma 4 corrected: {bound_ours:.3g} rad — it holds, and is {bound_ours / max(measured, 1e-300):.2g}x "
-        f"the measured error", counterexample=None if measured <= bound_paper_w else
+        f"sqrt(4 gamma/alpha)/sigma_min with gamma including D~ and Lemma 4 corrected, its constants measured over "
+        f"the window [{result.time[win][0]:g}, {result.time[-1]:g}] s only (sup ||D~_i|| = {np.max(dbar_w):.3g}, "
+        f"Delta U-bar = {np.max(ubar_w):.3g}): {bound_ours:.3g} rad, {bound_ours / max(measured, 1e-300):.2g}x the "
+        f"measured error over that window; not an ultimate bound (its constants are not known to hold for all t: "
+        f"the long-horizon check of the second pass)", counterexample=None if measured <= bound_paper_w else
         {"point": {"measured": measured, "paper_bound": bound_paper_w}}, required=False))
     out.append(statement(
         "tracking_bound_corrected", "corrects: lim ||Theta - Theta_0|| <= sqrt(4 gamma / alpha) / sigma_min with "
         "gamma = sum_i (D~bar_i^2 + ||G_i||^2 Delta U-bar_i^2)/2 and the certified alpha", "inequality",
-        "SIDO/exact", measured <= bound_ours, f"{measured:.3g} <= {bound_ours:.3g}", paper_claim=False))
+        "SIDO/exact", measured <= bound_ours, f"{measured:.3g} <= {bound_ours:.3g} over the window "
+        f"[{result.time[win][0]:g}, {result.time[-1]:g}] s, constants measured over the same window", paper_claim=False))
     # D~ does not reach 0 in finite time: on mu_1 = 0, mu_0' = -mu_0 + beta (exponential)
     conv = [result.aggregate("dtilde_max")[:, i, :].max(axis=1) for i in range(n)]
     last = float(np.max([c[-1] for c in conv]))
