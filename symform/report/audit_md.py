@@ -186,9 +186,13 @@ def _lyapunov(audit) -> list[str]:
             f"γ = {b['gamma_paper_run']:.3g}) it is {b['paper_bound_run_constants']:.3g} rad — true but vacuous. "
             f"Corrected: Lemma 4 needs ‖Ẽ_Θ + ξ_Θ‖ (the transformed error contains −ξ_Θ), which costs a factor √2, "
             f"and γ needs the D̃ term: √(4γ/α)/σ_min = {b['corrected_bound']:.3g} rad with γ = "
-            f"{b['gamma_corrected']:.3g} — it holds, and is "
+            f"{b['gamma_corrected']:.3g}, its constants (sup‖D̃_i‖ = {b.get('dtilde_bar_window', float('nan')):.3g}, "
+            f"ΔŪ = {b.get('du_bar_window', float('nan')):.3g}) measured over the window "
+            f"[{b.get('constants_window', [float('nan')] * 2)[0]:g}, {b.get('constants_window', [float('nan')] * 2)[1]:g}] "
+            f"s only (ΔŪ over the whole run is {b.get('du_bar_run', float('nan')):.3g} N·m) — over that window it is "
             f"{b['corrected_bound'] / max(b['measured_max_window'], 1e-300):.2g}× the measured error: the "
-            f"Lyapunov bound says little about the actual accuracy, which the high gains K_Θ, K_Ω set.")
+            f"Lyapunov bound says little about the actual accuracy, which the high gains K_Θ, K_Ω set."
+            + (" " + b["ultimate"] if b.get("ultimate") else ""))
         add("")
     extra = [v for v in audit.verdicts if v.name in ("lemma1_gain_conditions", "dtilde_finite_time",
                                                       "Vdot_alpha_gamma_along_trajectory")]

@@ -61,7 +61,7 @@ def _metrics_doc(runs: dict[str, Run]) -> dict:
 
 def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None] | None = print,
           realisable: bool = True, step_check_runs: bool = True, verify: bool = True,
-          verify_points: int = 2000) -> ReportFiles:
+          verify_points: int = 2000, second_pass: bool = True) -> ReportFiles:
     """Run the study and write the report.
 
     Parameters
@@ -75,6 +75,10 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
         Also run the ``estimated`` mode / the half-step check (both on by default).
     verify : bool
         Run the derivation audit (:mod:`symform.verify.audit`) and write ``verification.json``.
+    second_pass : bool
+        Also the audit's second pass for this report (:func:`symform.verify.second.for_report`:
+        transient metrics, a long SIDO run of 5x the horizon (at most 100 s), the a priori premises):
+        the verdict table at the top and the sections it links to.
 
     A scenario with ``[[faults]]`` also gets a "Faults" section (:mod:`symform.report.faults`:
     the metrics after the fault beside fault-free runs, the unreachable followers, a figure);
@@ -139,6 +143,17 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
         audit = audit_mod.run(scenario, n=verify_points, trajectory=traj, progress=say)
         audit.write(out / "verification.json")
 
+    extras = None
+    if second_pass and not scenario.faults:
+        from ..verify import second
+
+        say("second pass: transient metrics, a long SIDO run, the premises")
+        alpha = float(audit.certificate.alpha) if audit is not None and audit.certificate is not None else None
+        extras = second.for_report(scenario, main, alpha=alpha, progress=say)
+        if audit is not None and extras.longrun is not None:
+            from . import audit2_md
+
+            audit.bounds["ultimate"] = audit2_md.statement_bound(extras.longrun)
     say("writing figures")
     tables = [d for d in paperdata.TABLE_DRONES if d <= scenario.n] or [1]
     figs = (
@@ -168,7 +183,8 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
             "rows": [c.__dict__ | {"ok": c.ok} for c in checks],
         }
     metrics_path = _write(out / "metrics.json", json.dumps(doc, indent=1, sort_keys=False) + "\n")
-    md = _markdown(scenario, main, fine, real, checks, figs, time.perf_counter() - t_start, audit, fault_doc)
+    md = _markdown(scenario, main, fine, real, checks, figs, time.perf_counter() - t_start, audit, fault_doc,
+                   extras)
     md_path = _write(out / "report.md", md)
     from .html import write_html
 
@@ -178,7 +194,7 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
 
 
 # ---------------------------------------------------------------------- markdown
-def _markdown(sc: Scenario, main, fine, real, checks, figs, wall, audit=None, fault_doc=None) -> str:
+def _markdown(sc: Scenario, main, fine, real, checks, figs, wall, audit=None, fault_doc=None, extras=None) -> str:
     L: list[str] = []
     add = L.append
     names = list(main)
@@ -198,11 +214,25 @@ def _markdown(sc: Scenario, main, fine, real, checks, figs, wall, audit=None, fa
         f"simulation; the paper's values (from `paper.txt`) are quoted beside ours and are never "
         f"used in a computation. Wall time {wall:.0f} s.")
     add("")
+    if extras is not None:                  # the audit's second pass: the verdict table first
+        from . import audit2_md
+
+        external = "../audit/report.md"
+        L += audit2_md.verdict_table(
+            audit_rows=audit.to_json() if audit is not None else None,
+            metrics={n: r.metrics for n, r in main.items()}, transients=extras.transients, premises=extras.premises,
+            longrun=extras.longrun, audit_link="#derivation-audit",
+            prefix={"sensitivity": external, "symmetry": external, "provenance": external})
+        add("The premises measured along the loop (Lemma 1's P and gains, Lemma 2's L, Lemma 4's Ẽ_Θ), the "
+            "sensitivity of every number to the choices the paper leaves open, the symmetries of the scenario and the "
+            "provenance of every parameter are in the audit's second pass, `reports/audit/report.md` "
+            "(`analysis/audit_second_pass.py`).")
+        add("")
 
     # ---------------------------------------------------------------- summary
     add("## Summary")
     add("")
-    for line in _summary(sc, main, fine, real, checks, tables, paper_cmp):
+    for line in _summary(sc, main, fine, real, checks, tables, paper_cmp, extras):
         add(f"- {line}")
     if audit is not None:
         for line in _audit_summary(audit):
@@ -431,6 +461,13 @@ def _markdown(sc: Scenario, main, fine, real, checks, figs, wall, audit=None, fa
         L += section(audit)
 
     # ---------------------------------------------------------------- figures
+    if extras is not None:                  # the sections the verdict table links to
+        from . import audit2_md
+
+        L += audit2_md.premises_section(extras.premises)
+        L += audit2_md.transient_section(extras.transients, {n: r.metrics for n, r in main.items()})
+        if extras.longrun is not None:
+            L += audit2_md.long_horizon_section(extras.longrun)
     add("## Figures")
     add("")
     captions = {
@@ -539,7 +576,9 @@ def _table1(runs, tables, metric, paper_cmp) -> list[str]:
     return out
 
 
-def _summary(sc, main, fine, real, checks, tables, paper_cmp) -> list[str]:
+def _summary(sc, main, fine, real, checks, tables, paper_cmp, extras=None) -> list[str]:
+    from . import audit2_md
+
     out = []
     names = list(main)
     tmax = {n: max(max(main[n].metrics.drone(i).tracking_error_max) for i in tables) for n in names}
@@ -565,7 +604,9 @@ def _summary(sc, main, fine, real, checks, tables, paper_cmp) -> list[str]:
                 f"**SIDO's commanded torque does exceed its bounds** ({', '.join(fmt(v) for v in sido_v)} % of the steps "
                 f"for drones {', '.join(map(str, tables))}, the last at t = {fmt(max(x for x in last if x is not None))} s): "
                 f"the paper's 0.0 % and “{paperdata.QUOTES['bounds']}” do not hold for the commanded torque. "
-                f"The auxiliary system does not limit U; it only shapes the errors. Drone 1 (pinned) commands up to "
+                + (audit2_md.statement_auxiliary({n: r.metrics for n, r in main.items()}, extras.transients) + " "
+                   if extras is not None else "")
+                + f"Drone 1 (pinned) commands up to "
                 f"{max(main['SIDO'].metrics.drone(1).u_cmd_max[k] / sc.drones[0].u_upper[k] for k in range(3)):.3g}× "
                 f"its bound at the start.")
         else:
@@ -582,7 +623,10 @@ def _summary(sc, main, fine, real, checks, tables, paper_cmp) -> list[str]:
             worst = max(max(main[n].metrics.drone(i).dtilde_max_window) for n in ("SIDO", "IDO") for i in tables)
             out.append(
                 f"**The observer does not converge in 0.5 s** (paper): with h₁ = 0.01, h₂ = 0.001 and ρ = "
-                f"(0.001, 0.01, 0.1), |D̃| stays up to {fmt(worst)} rad/s² in the window (threshold "
+                f"(0.001, 0.01, 0.1), "
+                + (audit2_md.statement_dtilde(main["SIDO"].metrics, extras.longrun).rstrip(".")
+                   if extras is not None else f"|D̃| stays up to {fmt(worst)} rad/s² in the window")
+                + " (threshold "
                 f"{fmt(thr)} rad/s²; convergence times: "
                 + ", ".join("never" if c is None else fmt(c) + " s" for c in conv) + "). Lemma 1 asks for "
                 "h₁ ≥ 1.5√P and h₂ ≥ 1.1P with P bounding the derivative of the lumped perturbation, which is "
