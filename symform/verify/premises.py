@@ -368,7 +368,11 @@ def xi_lipschitz_probe(cfg=None, points: int = 20, seed: int = 0, exact: bool = 
     out = {"ratios": ratios.tolist(), "min_ratio": float(np.min(ratios)), "s": ss.tolist(),
            "non_lipschitz": bool(np.all(ratios > LIPSCHITZ_RATIO)), "exact": "n/a", "exact_limit": None}
     if exact:
-        out.update(_xi_exact(st, f, mu0_f, base_pts[0], xi_idx, k_z1))
+        # the exact limit at one fixed point (the first of a 3-point draw with this seed, whatever ``points``):
+        # SymPy's limit takes ~1 s there, while at some other random points it runs for minutes
+        fixed = [np.array(g[0], dtype=float) for g in st.space.sample(np.random.default_rng(seed), 3)]
+        fixed[xi_idx][k_z1] -= float(mu0_f(*fixed)) + fixed[xi_idx][k_z1]
+        out.update(_xi_exact(st, f, mu0_f, fixed, xi_idx, k_z1))
     return out
 
 
