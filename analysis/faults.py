@@ -54,4 +54,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from symform.fileio import run_main
+
+    sys.exit(run_main(main, prog="analysis/faults.py"))     # disk full, read-only: one line, exit 1
