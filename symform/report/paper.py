@@ -95,14 +95,15 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
     say = progress or (lambda s: None)
     final = Path(out)
     with staged_dir(final) as stage:
-        files = _build(scenario, stage, final, say, realisable, step_check_runs, verify, verify_points)
+        files = _build(scenario, stage, final, say, realisable, step_check_runs, verify, verify_points,
+                       second_pass)
     moved = lambda p: final / Path(p).relative_to(stage)          # noqa: E731 - the paths after the swap
     files = ReportFiles(final, moved(files.markdown), moved(files.metrics), tuple(moved(f) for f in files.figures))
     return files
 
 
 def _build(scenario: Scenario, out: Path, final: Path, say, realisable, step_check_runs, verify,
-           verify_points) -> ReportFiles:
+           verify_points, second_pass=True) -> ReportFiles:
     """The body of :func:`build`, writing into ``out`` (the stage folder); ``final`` gets ``interrupted.json``."""
     t_start = time.perf_counter()
     sim = scenario.sim
