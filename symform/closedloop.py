@@ -406,7 +406,7 @@ class Formation:
             base = _coriolis_matrix(omega, J) + d
             G = ca.DM(1.0 / J) if eff is None else ca.DM(1.0 / J) * eff
         else:                                                       # what it computes
-            d_hat = X[st.slice("d_hat"), :] if self.config.observer else ca.MX.zeros(3, n)
+            d_hat = X[st.slice("d_hat"), :] if "d_hat" in st else ca.MX.zeros(3, n)   # the law's estimate
             base = _coriolis_matrix(omega_m, J) + d_hat
             G = ca.DM(1.0 / J)
         s_domega, residual = jacobi_sweeps(q, g, base, G, ca.DM(pr("u_lower")), ca.DM(pr("u_upper")), WT, self.sweeps)

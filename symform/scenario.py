@@ -24,7 +24,8 @@ from .tomlwrite import dumps
 from .closedloop import Formation
 from .errors import ProblemList, ScenarioError, SymformError, SymformTypeError, real_array
 from .graph import Topology
-from .law import PROTOCOLS, Gains, LawConfig, PAPER_GAINS
+from . import lawdef
+from .law import LAWS, PROTOCOLS, Gains, LawConfig, PAPER_GAINS
 from .layout import AXES
 from .metrics import DEFAULT_DTILDE_THRESHOLD
 from .model import PAPER_DISTURBANCE, PAPER_DRONE, PAPER_LEADER, Disturbance, DroneParams, Leader
@@ -635,16 +636,20 @@ def _options_from(doc: dict, base: Scenario, p: ProblemList):
 def _protocols_from(doc: dict, law: LawConfig, p: ProblemList):
     """``[custom_protocols]`` and ``protocols``, each with the shared law options."""
     custom = _table(doc, "custom_protocols", p)
-    known = dict(PROTOCOLS)
+    known = dict(PROTOCOLS, **LAWS)
     broken = set()  # custom protocols already reported: not "unknown" as well
     for cname, spec in custom.items():
         if not isinstance(spec, dict):
             p.add(f"custom_protocols.{cname}", "a table with observer and antisat", spec)
             broken.add(cname)
             continue
-        _unknown(spec, _CUSTOM, f"custom_protocols.{cname}.", p)
+        _unknown(spec, _CUSTOM | lawdef.TOML_KEYS, f"custom_protocols.{cname}.", p)
         try:
-            known[cname] = LawConfig(cname, observer=spec.get("observer", True), antisat=spec.get("antisat", True))
+            if set(spec) - _CUSTOM:      # a law of its own (symform.lawdef), in the safe expression grammar
+                known[cname] = LawConfig(cname, definition=lawdef.from_table(cname, spec, {
+                    k: c.law for k, c in known.items()}))
+            else:
+                known[cname] = LawConfig(cname, observer=spec.get("observer", True), antisat=spec.get("antisat", True))
         except SymformError as exc:
             _absorb(p, exc, f"custom_protocols.{cname}.")
             broken.add(cname)
@@ -744,9 +749,14 @@ def _simulation_from(doc: dict, base: Scenario, p: ProblemList):
     return sim, grid_ok
 
 
+_PAPER: list = []     # the defaults of _from_doc, built once per process (a Scenario is immutable)
+
+
 def _from_doc(doc: dict, source: str) -> Scenario:
     """A scenario from a parsed TOML document: every table checked, every problem gathered, then raised."""
-    base = paper()
+    if not _PAPER:
+        _PAPER.append(paper())
+    base = _PAPER[0]
     p = ProblemList(f"scenario {source}")
     _unknown(doc, _TOP, "", p)
     name, description, notes = _meta_from(doc, source, p)

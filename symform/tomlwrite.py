@@ -12,7 +12,9 @@ from typing import Any
 import numpy as np
 
 from . import faults as faults_mod
-from .law import PROTOCOLS, Gains
+from . import lawdef
+from .errors import ScenarioError
+from .law import LAWS, PROTOCOLS, Gains
 
 __all__ = ["dumps"]
 
@@ -76,8 +78,8 @@ def dumps(sc) -> str:
         for k, v in items:
             lines.append(f"{k} = {_toml_value(v)}")
 
-    custom = [c for c in sc.protocols if c.name not in PROTOCOLS
-              or (PROTOCOLS[c.name].observer, PROTOCOLS[c.name].antisat) != (c.observer, c.antisat)]
+    builtin = dict(PROTOCOLS, **LAWS)
+    custom = [c for c in sc.protocols if c.name not in builtin or builtin[c.name].law != c.law]
     topo = sc.topology
     graph_items = [("name", topo.name)] if isinstance(topo.name, str) else []
     graph_items += [("n", topo.n), ("edges", [[s, t, w] if w != 1.0 else [s, t] for s, t, w in topo.edges])]
@@ -108,8 +110,16 @@ def dumps(sc) -> str:
     table("differentiator", list(sc.differentiator.to_dict().items()))
     table("law", [("omega_dot", sc.law.omega_dot), ("ido_observer_input", sc.law.ido_observer_input),
                   ("observer_init", sc.law.observer_init)])
-    for c in custom:
-        table(f"custom_protocols.{_toml_key(c.name)}", [("observer", c.observer), ("antisat", c.antisat)])
+    for c in custom:     # a law of its own (symform.lawdef) as expression strings, else the paper's flags
+        items = ([("observer", c.observer), ("antisat", c.antisat)] if c.definition is None else
+                 lawdef.to_table(c.definition, {k: v.law for k, v in builtin.items()}))
+        if items is None:
+            raise ScenarioError(f"protocol {c.name!r}: a law with Python callables cannot be written as TOML; "
+                                f"write its parts as expression strings")
+        table(f"custom_protocols.{_toml_key(c.name)}", [(k, v) for k, v in items if not isinstance(v, dict)])
+        for k, v in items:
+            if isinstance(v, dict):
+                table(f"custom_protocols.{_toml_key(c.name)}.{k}", list(v.items()))
 
     def init(v):
         v = np.asarray(v)

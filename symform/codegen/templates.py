@@ -11,7 +11,12 @@ HEADER = r"""/* @P@.h -- discrete-time attitude controller of one follower drone
  * expressions; do not edit (regenerate with `symform codegen`). See README.md.
  *
  * Protocol @PROTOCOL@ (@LAW@), @PRECISION@ precision, @M@ neighbour slots, nominal period
- * @PERIOD_S@ s. Controller parameters (gains, inertia, torque bounds, differentiator) are
+ * @PERIOD_S@ s.
+ *
+ * Target @TARGET@: @TARGET_DESC@; FPU: @TARGET_FPU@.
+ * Precision: @PRECISION_COST@
+ *
+ * Controller parameters (gains, inertia, torque bounds, differentiator) are
  * compiled in as constants; neighbour weights a_ij and the pinning weight b_i0 are inputs.
  * Units: rad, rad/s, rad/s^2, s, N m. No dynamic memory, no recursion, no static state:
  * everything lives in the caller's structs, and @P@_step is reentrant.
@@ -126,15 +131,15 @@ SOURCE = r"""/* @P@.c -- C API of the generated controller (see @P@.h, README.md
 #include "@P@.h"
 #include "@P@_kernel.h"
 
-#include <float.h>
-#include <math.h>
+#include <string.h>
 
-#if defined(__FAST_MATH__)
-#error "@P@: do not compile with -ffast-math: it deletes the NaN/Inf checks of this file"
+#if defined(__FAST_MATH__) || defined(__FINITE_MATH_ONLY__) && __FINITE_MATH_ONLY__
+#error "@P@: do not compile with -ffast-math or -ffinite-math-only: they delete the NaN/Inf checks of this file"
 #endif
 
-/* casadi_real is the kernel's real type: it must be @P@_real */
+/* casadi_real is the kernel's real type: it must be @P@_real; the kernel takes 8 inputs, 4 outputs */
 typedef char @P@_real_matches_kernel[(sizeof(casadi_real) == sizeof(@P@_real)) ? 1 : -1];
+typedef char @P@_kernel_arity[(@P@_kernel_SZ_ARG == 8 && @P@_kernel_SZ_RES == 4) ? 1 : -1];
 
 /* work arrays, sized from the generated kernel header (at least 1: C has no empty arrays) */
 #define @UP@_SZ_ARG (@P@_kernel_SZ_ARG > @P@_idle_kernel_SZ_ARG ? @P@_kernel_SZ_ARG : @P@_idle_kernel_SZ_ARG)
@@ -150,14 +155,28 @@ static const @P@_real @P@_upper[3] = {@UPPER@};
 static const @P@_real @P@_safe[3] = {@SAFE@};
 
 /* Finite test that survives every optimisation level: false for NaN and +-Inf. A test such
- * as v == v is simplified away by CasADi and by -ffast-math; fabs(v) <= max is not. */
-static int @P@_finite(@P@_real v) { return @FABS@(v) <= @REAL_MAX@; }
+ * as v == v is simplified away by CasADi and by -ffast-math; an integer test of the IEEE
+ * exponent field (all ones: Inf or NaN) is not floating-point arithmetic at all. */
+typedef @UINT@ @P@_bits;
+typedef char @P@_bits_match_real[(sizeof(@P@_bits) == sizeof(@P@_real)) ? 1 : -1];
+
+static int @P@_finite(@P@_real v)
+{
+    @P@_bits u;
+    memcpy(&u, &v, sizeof u);
+    return (u & @EXP_MASK@) != @EXP_MASK@;
+}
 
 static int @P@_all_finite(const @P@_real *v, int n)
 {
-    int i, ok = 1;
-    for (i = 0; i < n; ++i) ok &= @P@_finite(v[i]);
-    return ok;
+    int i;
+    @P@_bits bad = 0u;
+    for (i = 0; i < n; ++i) {
+        @P@_bits u;
+        memcpy(&u, &v[i], sizeof u);
+        bad |= (@P@_bits)((u & @EXP_MASK@) == @EXP_MASK@);
+    }
+    return bad == 0u;
 }
 
 void @P@_init(@P@_state *state)
@@ -235,44 +254,39 @@ uint32_t @P@_step(@P@_state *state, const @P@_input *in, @P@_output *out)
         fault |= @UP@_FAULT_PARAM;
         b = @ZERO@;
     }
-    for (i = 0; i < 3; ++i) {
-        lead[i] = in->theta0[i];
-        lead[3 + i] = in->dtheta0[i];
-        lead[6 + i] = in->ddtheta0[i];
+    for (i = 0; i < 3; ++i) {             /* copy when pinned, zero otherwise (never read then) */
+        lead[i] = b > @ZERO@ ? in->theta0[i] : @ZERO@;
+        lead[3 + i] = b > @ZERO@ ? in->dtheta0[i] : @ZERO@;
+        lead[6 + i] = b > @ZERO@ ? in->ddtheta0[i] : @ZERO@;
     }
-    if (b > @ZERO@) {
-        if (!@P@_all_finite(lead, 9)) fault |= @UP@_FAULT_INPUT;
-    } else {
-        for (i = 0; i < 9; ++i) lead[i] = @ZERO@;
-    }
+    if (b > @ZERO@ && !@P@_all_finite(lead, 9)) fault |= @UP@_FAULT_INPUT;
 
     /* neighbour slots: an unused slot is never read (its data may be anything) */
     for (k = 0; k < @UP@_MAX_IN_DEGREE; ++k) {
         const @P@_slot *s = &in->nbr[k];
-        @P@_real m[9];
-        weight[k] = @ZERO@;
-        for (i = 0; i < 9; ++i) nbr[9 * k + i] = @ZERO@;
-        if (s->valid == 0 || s->msg.fault != 0u) continue;
-        if (!@P@_finite(s->weight)) {
+        @P@_real *m = &nbr[9 * k];
+        int used = s->valid != 0 && s->msg.fault == 0u;
+        if (used && !@P@_finite(s->weight)) {
             fault |= @UP@_FAULT_INPUT;
-            continue;
-        }
-        if (s->weight < @ZERO@) {
+            used = 0;
+        } else if (used && s->weight < @ZERO@) {
             fault |= @UP@_FAULT_PARAM;
-            continue;
+            used = 0;
+        } else if (used && !(s->weight > @ZERO@)) {
+            used = 0;
         }
-        if (!(s->weight > @ZERO@)) continue;
+        /* copy (a used slot) or zero (an unused one, never read) in one pass, no memset */
         for (i = 0; i < 3; ++i) {
-            m[i] = s->msg.theta[i];
-            m[3 + i] = s->msg.omega[i];
-            m[6 + i] = s->msg.accel[i];
+            m[i] = used ? s->msg.theta[i] : @ZERO@;
+            m[3 + i] = used ? s->msg.omega[i] : @ZERO@;
+            m[6 + i] = used ? s->msg.accel[i] : @ZERO@;
         }
-        if (!@P@_all_finite(m, 9)) {
+        if (used && !@P@_all_finite(m, 9)) {
             fault |= @UP@_FAULT_INPUT;
-            continue;
+            used = 0;
+            for (i = 0; i < 9; ++i) m[i] = @ZERO@;
         }
-        for (i = 0; i < 9; ++i) nbr[9 * k + i] = m[i];
-        weight[k] = s->weight;
+        weight[k] = used ? s->weight : @ZERO@;
     }
     if (fault == 0u) {
         c = b;
@@ -282,9 +296,8 @@ uint32_t @P@_step(@P@_state *state, const @P@_input *in, @P@_output *out)
 
     if (fault == 0u) {
         first = state->started ? @ZERO@ : @ONE@;
-        for (i = 0; i < @UP@_SZ_ARG; ++i) arg[i] = 0;
-        for (i = 0; i < @UP@_SZ_RES; ++i) res[i] = 0;
-        /* every input pointer is set: a NULL input would silently read as zeros */
+        /* every input and output pointer is set (the kernel takes exactly 8 and 4): a NULL
+         * input would silently read as zeros */
         arg[0] = state->x;
         arg[1] = y;
         arg[2] = nbr;
@@ -382,8 +395,8 @@ size_t @P@_sizeof(int which)
 MAIN = r"""/* main.c -- run the controller against a recorded input file (see README.md).
  *
  *   ./example INPUT.txt                       print one output line per input line
- *   ./example INPUT.txt EXPECTED.txt RTOL ATOL  also compare with EXPECTED; exit 1 above
- *                                               |got - want| <= RTOL |want| + ATOL
+ *   ./example INPUT.txt EXPECTED.txt TOL.txt  also compare with EXPECTED; exit 1 where
+ *                                             |got - want| > tol (TOL.txt: one tolerance per value)
  * Input line (whitespace separated; '#' starts a comment line):
  *   theta[3] omega[3] theta0[3] dtheta0[3] ddtheta0[3] leader_weight dt
  *   then per slot: valid weight msg.fault msg.tick msg.theta[3] msg.omega[3] msg.accel[3]
@@ -420,18 +433,18 @@ static int read_numbers(FILE *f, double *v, int n, char *buf, int size)
 int main(int argc, char **argv)
 {
     enum { NIN = 17 + 13 * @UP@_MAX_IN_DEGREE, LINE = 40 * (17 + 13 * @UP@_MAX_IN_DEGREE) + 64 };
-    static double v[NIN], want[NOUT];
+    static double v[NIN], want[NOUT], tol[NOUT];
     static char buf[LINE];
     @P@_state state;
     @P@_input in;
     @P@_output out;
-    FILE *fin, *fexp = 0;
-    double rtol = 0.0, atol = 0.0, worst = 0.0;
+    FILE *fin, *fexp = 0, *ftol = 0;
+    double worst = 0.0, worst_ratio = 0.0;
     long line = 0, bad = 0;
     int i, k, r;
 
-    if (argc != 2 && argc != 5) {
-        fprintf(stderr, "usage: %s INPUT.txt [EXPECTED.txt RTOL ATOL]\n", argv[0]);
+    if (argc != 2 && argc != 4) {
+        fprintf(stderr, "usage: %s INPUT.txt [EXPECTED.txt TOLERANCE.txt]\n", argv[0]);
         return 2;
     }
     fin = fopen(argv[1], "r");
@@ -439,15 +452,16 @@ int main(int argc, char **argv)
         fprintf(stderr, "cannot open %s\n", argv[1]);
         return 2;
     }
-    if (argc == 5) {
+    if (argc == 4) {
         fexp = fopen(argv[2], "r");
-        if (fexp == 0) {
-            fprintf(stderr, "cannot open %s\n", argv[2]);
+        ftol = fopen(argv[3], "r");
+        if (fexp == 0 || ftol == 0) {
+            fprintf(stderr, "cannot open %s or %s\n", argv[2], argv[3]);
             fclose(fin);
+            if (fexp != 0) fclose(fexp);
+            if (ftol != 0) fclose(ftol);
             return 2;
         }
-        rtol = atof(argv[3]);
-        atol = atof(argv[4]);
     }
     @P@_init(&state);
     while ((r = read_numbers(fin, v, NIN, buf, LINE)) == 1) {
@@ -489,15 +503,15 @@ int main(int argc, char **argv)
             printf("\n");
             continue;
         }
-        if (read_numbers(fexp, want, NOUT, buf, LINE) != 1) {
-            fprintf(stderr, "%s: fewer lines than %s\n", argv[2], argv[1]);
+        if (read_numbers(fexp, want, NOUT, buf, LINE) != 1 || read_numbers(ftol, tol, NOUT, buf, LINE) != 1) {
+            fprintf(stderr, "%s or %s: fewer lines than %s\n", argv[2], argv[3], argv[1]);
             return 1;
         }
         for (i = 0; i < NOUT; ++i) {
             double err = fabs(got[i] - want[i]);
-            double lim = rtol * fabs(want[i]) + atol;
             if (err > worst) worst = err;
-            if (!(err <= lim)) ++bad;
+            if (err > 0.0 && !(err <= tol[i])) ++bad;
+            else if (err > 0.0 && err / tol[i] > worst_ratio) worst_ratio = err / tol[i];
         }
     }
     fclose(fin);
@@ -507,33 +521,39 @@ int main(int argc, char **argv)
     }
     if (fexp != 0) {
         fclose(fexp);
-        printf("%ld steps, %ld values outside |got - want| <= %g |want| + %g, largest |got - want| = %.3g\n",
-               line, bad, rtol, atol, worst);
+        fclose(ftol);
+        printf("%ld steps, %ld values outside the derived tolerance (example_tolerance.txt), "
+               "largest |got - want| = %.3g, largest |got - want| / tolerance = %.3g\n",
+               line, bad, worst, worst_ratio);
         return bad ? 1 : 0;
     }
     return 0;
 }
 """
 
-MAKEFILE = r"""# Makefile of the generated controller @P@ (symform @SYMFORM_VERSION@).
-# Strict C99; never add -ffast-math (it deletes the NaN/Inf checks; @P@.c refuses it).
-# -ffp-contract=off keeps a*b+c unfused so results match the Python reference bit for bit
-# on x86-64; a flight build may drop it (fused multiply-add changes results by round-off).
-CC ?= cc
-CFLAGS ?= @CFLAGS@
+MAKEFILE = r"""# Makefile of the generated controller @P@ (symform @SYMFORM_VERSION@), target @TARGET@.
+# Strict C99; never add -ffast-math or -ffinite-math-only (they delete the NaN/Inf checks;
+# @P@.c refuses them). -ffp-contract=off keeps a*b+c unfused so results match the Python
+# reference bit for bit on x86-64; a flight build may drop it (fused multiply-add changes
+# results by round-off).
+#   make            lib@P@.a for the target (CC, ARCH)
+#   make check      replays example_input.txt on this machine (HOSTCC) against the reference
+ifeq ($(origin CC),default)
+CC = @CC_DEFAULT@
+endif
+HOSTCC ?= @HOSTCC@
+SIZE ?= @SIZE@
+ARCH = @ARCH@
+WARN = @CFLAGS@
+CFLAGS ?= $(WARN) $(ARCH)
 LDLIBS = -lm
 OBJ = @P@.o @P@_kernel.o
+SRC = @P@.c @P@_kernel.c
 
-all: example lib@P@.a
-
-example: main.o $(OBJ)
-	$(CC) $(CFLAGS) -o $@ main.o $(OBJ) $(LDLIBS)
+all: lib@P@.a @ALL_EXTRA@
 
 lib@P@.a: $(OBJ)
 	$(AR) rcs $@ $(OBJ)
-
-main.o: main.c @P@.h
-	$(CC) $(CFLAGS) -c main.c -o $@
 
 @P@.o: @P@.c @P@.h @P@_kernel.h
 	$(CC) $(CFLAGS) -c @P@.c -o $@
@@ -541,19 +561,23 @@ main.o: main.c @P@.h
 @P@_kernel.o: @P@_kernel.c @P@_kernel.h
 	$(CC) $(CFLAGS) -c @P@_kernel.c -o $@
 
+# the example runs on the build machine (the same C, the same precision, host code)
+example: main.c $(SRC) @P@.h @P@_kernel.h
+	$(HOSTCC) $(WARN) -o $@ main.c $(SRC) $(LDLIBS)
+
 # replay the recorded inputs and compare with the Python reference outputs
 check: example
-	./example example_input.txt example_output.txt @CHECK_RTOL@ @CHECK_ATOL@
+	./example example_input.txt example_output.txt example_tolerance.txt
 
 # stack frame of every function (gcc's -fstack-usage) and code/data sizes, for this toolchain
 stack:
 	$(CC) $(CFLAGS) -fstack-usage -c @P@.c -o stack_api.o
 	$(CC) $(CFLAGS) -fstack-usage -c @P@_kernel.c -o stack_kernel.o
 	cat stack_api.su stack_kernel.su
-	size stack_api.o stack_kernel.o
+	$(SIZE) stack_api.o stack_kernel.o
 
 clean:
-	rm -f example main.o $(OBJ) lib@P@.a stack_api.o stack_kernel.o stack_api.su stack_kernel.su
+	rm -f example $(OBJ) lib@P@.a stack_api.o stack_kernel.o stack_api.su stack_kernel.su
 
 .PHONY: all check stack clean
 """
@@ -580,9 +604,13 @@ expressions the Python simulator and verification use. Do not edit; regenerate w
 * `@P@_kernel.c`, `@P@_kernel.h` — CasADi-generated arithmetic of one step (work-array sizes
   `@P@_kernel_SZ_*` in the header);
 * `main.c` — runs the controller on `example_input.txt` (recorded inputs of one drone of the
-  paper formation) and compares with `example_output.txt` (the Python reference);
-* `Makefile` — `make` builds `example` and `lib@P@.a`; `make check` replays and compares
-  (tolerance @CHECK_RTOL@ relative + @CHECK_ATOL@ absolute).
+  paper formation) and compares with `example_output.txt` (the Python reference, double)
+  within `example_tolerance.txt` (one tolerance per value, derived below);
+* `Makefile` — `make` builds `example` and `lib@P@.a`; `make check` replays and compares.
+
+### The tolerance of `make check`
+
+@TOLERANCE_NOTE@
 
 ## API
 
@@ -650,6 +678,16 @@ samples (time = tick · T). @PRECISION_NOTE@
 No dynamic memory, no recursion; the kernel's work arrays are local arrays of `@P@_step`,
 sized by the macros of `@P@_kernel.h`. The step's stack frame is its local arrays plus
 register spills, and the kernel's frame below it: `make stack` prints the compiler's figures
-for your toolchain. Instructions per step are counted by `benchmarks/codegen_callgrind.py` in
-the symform repository.
+for your toolchain. Instructions per step are counted by `benchmarks/codegen_callgrind.py`
+(host, callgrind) and `benchmarks/codegen_target.py` (Cortex-M4F/M7 in an emulator) in the
+symform repository.
+
+## Target and co-simulation
+
+This folder was generated for target `@TARGET@` (@TARGET_DESC@): `make` builds
+`lib@P@.a` with `CC` and the target's flags (`ARCH` in the Makefile); `make check` always
+replays on the build machine (`HOSTCC`). `symform codegen --target cortex-m4|cortex-m7|host`
+picks the precision and flags; `symform codegen --fmu` also writes `@P@.fmu`, an FMI 2.0
+co-simulation FMU of this controller (inputs and outputs named with units; one controller
+step per period T in `fmi2DoStep`).
 """

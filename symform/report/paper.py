@@ -61,7 +61,7 @@ def _metrics_doc(runs: dict[str, Run]) -> dict:
 
 def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None] | None = print,
           realisable: bool = True, step_check_runs: bool = True, verify: bool = True,
-          verify_points: int = 2000, second_pass: bool = True) -> ReportFiles:
+          verify_points: int = 2000, gains_bounds: bool | None = None, second_pass: bool = True) -> ReportFiles:
     """Run the study and write the report.
 
     Parameters
@@ -79,6 +79,10 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
         Also the audit's second pass for this report (:func:`symform.verify.second.for_report`:
         transient metrics, a long SIDO run of 5x the horizon (at most 100 s), the a priori premises):
         the verdict table at the top and the sections it links to.
+    gains_bounds : bool, optional
+        Add the "Gain feasibility" and "Bounds" sections and write ``feasibility.json`` and
+        ``bounds.json`` (:mod:`symform.report.gains_md`; a gain design is simulated for them).
+        Default: as ``verify``.
 
     A scenario with ``[[faults]]`` also gets a "Faults" section (:mod:`symform.report.faults`:
     the metrics after the fault beside fault-free runs, the unreachable followers, a figure);
@@ -96,14 +100,14 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
     final = Path(out)
     with staged_dir(final) as stage:
         files = _build(scenario, stage, final, say, realisable, step_check_runs, verify, verify_points,
-                       second_pass)
+                       gains_bounds, second_pass)
     moved = lambda p: final / Path(p).relative_to(stage)          # noqa: E731 - the paths after the swap
     files = ReportFiles(final, moved(files.markdown), moved(files.metrics), tuple(moved(f) for f in files.figures))
     return files
 
 
 def _build(scenario: Scenario, out: Path, final: Path, say, realisable, step_check_runs, verify,
-           verify_points, second_pass=True) -> ReportFiles:
+           verify_points, gains_bounds, second_pass=True) -> ReportFiles:
     """The body of :func:`build`, writing into ``out`` (the stage folder); ``final`` gets ``interrupted.json``."""
     t_start = time.perf_counter()
     sim = scenario.sim
@@ -160,6 +164,12 @@ def _build(scenario: Scenario, out: Path, final: Path, say, realisable, step_che
         audit = audit_mod.run(scenario, n=verify_points, trajectory=traj, progress=say)
         audit.write(out / "verification.json")
 
+    gains_text = ""
+    if (verify if gains_bounds is None else gains_bounds) and "SIDO" in main and not scenario.faults:       # feasibility.json, bounds.json (symform.gains)
+        from .gains_md import paper_sections
+
+        gains_text = paper_sections(scenario, main["SIDO"].result, out, progress=say)
+
     extras = None
     if second_pass and not scenario.faults:
         from ..verify import second
@@ -171,6 +181,7 @@ def _build(scenario: Scenario, out: Path, final: Path, say, realisable, step_che
             from . import audit2_md
 
             audit.bounds["ultimate"] = audit2_md.statement_bound(extras.longrun)
+
     say("writing figures")
     tables = [d for d in paperdata.TABLE_DRONES if d <= scenario.n] or [1]
     figs = (
@@ -202,6 +213,8 @@ def _build(scenario: Scenario, out: Path, final: Path, say, realisable, step_che
     metrics_path = _write(out / "metrics.json", json.dumps(doc, indent=1, sort_keys=False) + "\n")
     md = _markdown(scenario, main, fine, real, checks, figs, time.perf_counter() - t_start, audit, fault_doc,
                    extras)
+    if gains_text:
+        md = md.replace("\n## Figures", "\n" + gains_text + "\n## Figures", 1) if "\n## Figures" in md else md + gains_text
     md_path = _write(out / "report.md", md)
     from .html import write_html
 
