@@ -59,7 +59,7 @@ def _metrics_doc(runs: dict[str, Run]) -> dict:
 
 def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None] | None = say,
           realisable: bool = True, step_check_runs: bool = True, verify: bool = True,
-          verify_points: int = 2000, gains_bounds: bool | None = None) -> ReportFiles:
+          verify_points: int = 2000, gains_bounds: bool | None = None, second_pass: bool = True) -> ReportFiles:
     """Run the study and write the report.
 
     Parameters
@@ -73,6 +73,10 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
         Also run the ``estimated`` mode / the half-step check (both on by default).
     verify : bool
         Run the derivation audit (:mod:`symform.verify.audit`) and write ``verification.json``.
+    second_pass : bool
+        Also the audit's second pass for this report (:func:`symform.verify.second.for_report`:
+        transient metrics, a long SIDO run of 5x the horizon (at most 100 s), the a priori premises):
+        the verdict table at the top and the sections it links to.
     gains_bounds : bool, optional
         Add the "Gain feasibility" and "Bounds" sections and write ``feasibility.json`` and
         ``bounds.json`` (:mod:`symform.report.gains_md`; a gain design is simulated for them).
@@ -93,14 +97,15 @@ def build(scenario: Scenario, out: str | Path, *, progress: Callable[[str], None
     say = progress or (lambda s: None)
     final = Path(out)
     with staged_dir(final) as stage:
-        files = _build(scenario, stage, final, say, realisable, step_check_runs, verify, verify_points, gains_bounds)
+        files = _build(scenario, stage, final, say, realisable, step_check_runs, verify, verify_points, gains_bounds,
+                       second_pass)
     moved = lambda p: final / Path(p).relative_to(stage)          # noqa: E731 - the paths after the swap
     return ReportFiles(final, moved(files.markdown), moved(files.metrics), tuple(moved(f) for f in files.figures),
                        files.failed_checks)
 
 
 def _build(scenario: Scenario, out: Path, final: Path, say, realisable, step_check_runs, verify,
-           verify_points, gains_bounds=None) -> ReportFiles:
+           verify_points, gains_bounds=None, second_pass=True) -> ReportFiles:
     """The body of :func:`build`, writing into ``out`` (the stage folder); ``final`` gets ``interrupted.json``."""
     t_start = time.perf_counter()
     sim = scenario.sim
@@ -163,12 +168,24 @@ def _build(scenario: Scenario, out: Path, final: Path, say, realisable, step_che
 
         gains_text = paper_sections(scenario, main["SIDO"].result, out, progress=say)
 
+    extras = None
+    if second_pass and not scenario.faults and "SIDO" in main:
+        from ..verify import second
+
+        say("second pass: transient metrics, a long SIDO run, the premises")
+        alpha = float(audit.certificate.alpha) if audit is not None and audit.certificate is not None else None
+        extras = second.for_report(scenario, main, alpha=alpha, progress=say)
+        if audit is not None and extras.longrun is not None:
+            from . import audit2_md
+
+            audit.bounds["ultimate"] = audit2_md.statement_bound(extras.longrun)
+
     say("writing figures")
     figs = _figures(scenario, main, out)
     metrics_path = write_text(out / "metrics.json", json.dumps(_metrics_json(scenario, main, real, fault_doc, checks),
                                                                indent=1, sort_keys=False) + "\n")
     text = _markdown(Context(scenario, main, fine, real, checks, figs, time.perf_counter() - t_start, audit,
-                             fault_doc))
+                             fault_doc, extras))
     if gains_text:                           # issue 10's sections (symform.report.gains_md), before the figures
         text = (text.replace("\n## Figures", "\n" + gains_text + "\n## Figures", 1) if "\n## Figures" in text
                 else text + gains_text)
@@ -241,6 +258,7 @@ class Context:
     wall: float
     audit: object = None
     fault_doc: dict | None = None
+    extras: object = None          # the audit's second pass (symform.verify.second.for_report), or None
 
     @property
     def names(self) -> list[str]:
@@ -273,8 +291,40 @@ def _header(c: Context) -> list[str]:
             f"quoted beside ours and are never used in a computation. Wall time {c.wall:.0f} s.", ""]
 
 
+def _verdict_section(c: Context) -> list[str]:
+    """The audit's second pass: the verdict table first (each claim -> verdict -> number -> section)."""
+    if c.extras is None:
+        return []
+    from . import audit2_md
+
+    external = "../audit/report.md"
+    L = list(audit2_md.verdict_table(
+        audit_rows=c.audit.to_json() if c.audit is not None else None,
+        metrics={n: r.metrics for n, r in c.main.items()}, transients=c.extras.transients,
+        premises=c.extras.premises, longrun=c.extras.longrun, audit_link="#derivation-audit",
+        prefix={"sensitivity": external, "symmetry": external, "provenance": external}))
+    L += ["The premises measured along the loop (Lemma 1's P and gains, Lemma 2's L, Lemma 4's Ẽ_Θ), the "
+          "sensitivity of every number to the choices the paper leaves open, the symmetries of the scenario and the "
+          "provenance of every parameter are in the audit's second pass, `reports/audit/report.md` "
+          "(`analysis/audit_second_pass.py`).", ""]
+    return L
+
+
+def _second_pass_section(c: Context) -> list[str]:
+    """The sections the verdict table links to: premises, transients, the long horizon."""
+    if c.extras is None:
+        return []
+    from . import audit2_md
+
+    L = list(audit2_md.premises_section(c.extras.premises))
+    L += audit2_md.transient_section(c.extras.transients, {n: r.metrics for n, r in c.main.items()})
+    if c.extras.longrun is not None:
+        L += audit2_md.long_horizon_section(c.extras.longrun)
+    return L
+
+
 def _summary_section(c: Context) -> list[str]:
-    lines = _summary(c.sc, c.main, c.fine, c.real, c.checks, c.tables, c.paper_cmp)
+    lines = _summary(c.sc, c.main, c.fine, c.real, c.checks, c.tables, c.paper_cmp, c.extras)
     if c.audit is not None:
         lines += _audit_summary(c.audit)
     return ["## Summary", ""] + [f"- {line}" for line in lines] + [""]
@@ -537,9 +587,9 @@ def _reproduce_section(c: Context) -> list[str]:
 #: (empty when it does not apply). A new section is one function and one entry here; its tables
 #: go through :func:`symform.report.md.table` and its quotes of the paper through ``md.quote``.
 SECTIONS: list[Callable[[Context], list[str]]] = [
-    _header, _summary_section, _faults_section, _scenario_section, _choices_section, _paper_tables_section,
+    _header, _verdict_section, _summary_section, _faults_section, _scenario_section, _choices_section, _paper_tables_section,
     _observer_section, _realisable_section, _step_check_section, _all_drones_section, _audit_section,
-    _figures_section, _definitions_section, _reproduce_section,
+    _second_pass_section, _figures_section, _definitions_section, _reproduce_section,
 ]
 
 
@@ -613,7 +663,9 @@ def _table1(runs, tables, metric, paper_cmp) -> list[str]:
     return md.table(header, rows)
 
 
-def _summary(sc, main, fine, real, checks, tables, paper_cmp) -> list[str]:
+def _summary(sc, main, fine, real, checks, tables, paper_cmp, extras=None) -> list[str]:
+    from . import audit2_md
+
     out = []
     names = list(main)
     tmax = {n: max(max(main[n].metrics.drone(i).tracking_error_max) for i in tables) for n in names}
@@ -639,7 +691,9 @@ def _summary(sc, main, fine, real, checks, tables, paper_cmp) -> list[str]:
                 f"**SIDO's commanded torque does exceed its bounds** ({', '.join(fmt(v) for v in sido_v)} % of the steps "
                 f"for drones {', '.join(map(str, tables))}, the last at t = {fmt(max(x for x in last if x is not None))} s): "
                 f"the paper's 0.0 % and “{md.quote(paperdata.QUOTES['bounds'])}” do not hold for the commanded torque. "
-                f"The auxiliary system does not limit U; it only shapes the errors. Drone 1 (pinned) commands up to "
+                + (audit2_md.statement_auxiliary({n: r.metrics for n, r in main.items()}, extras.transients) + " "
+                   if extras is not None else "")
+                + f"Drone 1 (pinned) commands up to "
                 f"{max(main['SIDO'].metrics.drone(1).u_cmd_max[k] / sc.drones[0].u_upper[k] for k in range(3)):.3g}× "
                 f"its bound at the start.")
         else:
@@ -656,7 +710,10 @@ def _summary(sc, main, fine, real, checks, tables, paper_cmp) -> list[str]:
             worst = max(max(main[n].metrics.drone(i).dtilde_max_window) for n in ("SIDO", "IDO") for i in tables)
             out.append(
                 f"**The observer does not converge in 0.5 s** (paper): with h₁ = 0.01, h₂ = 0.001 and ρ = "
-                f"(0.001, 0.01, 0.1), |D̃| stays up to {fmt(worst)} rad/s² in the window (threshold "
+                f"(0.001, 0.01, 0.1), "
+                + (audit2_md.statement_dtilde(main["SIDO"].metrics, extras.longrun).rstrip(".")
+                   if extras is not None else f"|D̃| stays up to {fmt(worst)} rad/s² in the window")
+                + " (threshold "
                 f"{fmt(thr)} rad/s²; convergence times: "
                 + ", ".join("never" if c is None else fmt(c) + " s" for c in conv) + "). Lemma 1 asks for "
                 "h₁ ≥ 1.5√P and h₂ ≥ 1.1P with P bounding the derivative of the lumped perturbation, which is "
