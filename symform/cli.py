@@ -102,13 +102,13 @@ def _budget(sc, runs: int, args, command: str, dt: float | None = None):
                         where=f"scenario {sc.name!r}")
 
 
-def _announce(e, note: str | None, command: str) -> None:
+def _announce(e, note: str | None, command: str, quiet: bool = False) -> None:
     """After the input is validated: the defaults note, and the estimate when the command is long or large."""
     from . import budget
 
-    if note:
-        _warn(note)
-    if e.seconds > budget.ANNOUNCE_SECONDS or e.bytes > budget.LIMIT_BYTES / 8:
+    if note and not quiet:
+        _say(note)                           # information, on standard output: standard error stays for problems
+    if not quiet and e.seconds > budget.ANNOUNCE_SECONDS or e.bytes > budget.LIMIT_BYTES / 8:
         _say(f"symform {command}: estimate: {e.words()}")
 
 
@@ -120,7 +120,7 @@ def _cmd_report(args) -> int:
     runs = len(sc.protocols) * (1 + (not args.no_realisable)) + len(sc.protocols) * 2 * (not args.no_step_check)
     est = _budget(sc, runs, args, "report")
     out = _out_dir(args.out, Path("reports") / _file_stem(sc.name))
-    _announce(est, note, "report")
+    _announce(est, note, "report", args.quiet)
     from .progress import stage_printer
 
     files = report.build(sc, out, progress=stage_printer(args.quiet), realisable=not args.no_realisable,
@@ -144,7 +144,7 @@ def _cmd_simulate(args) -> int:
         sc.protocol(name)  # validates the name before anything runs
     est = _budget(sc, len(names), args, "simulate")
     out = _out_dir(args.out, Path("out"))
-    _announce(est, note, "simulate")
+    _announce(est, note, "simulate", args.quiet)
     if args.csv and est.csv_bytes() > 50 * 2**20:
         from .budget import human_bytes
 

@@ -146,7 +146,7 @@ def test_a_field_left_out_is_said_at_load_time_and_marked_by_show_resolved(tmp_p
     assert scenario.loads(out).gains[0].k_omega[0] == 400      # still loadable TOML
     rc, out, err = run(["simulate", "--scenario", cfg, "--out", tmp_path / "o", "--protocol", "COM"], capsys)
     assert rc == 0, err
-    note = next(line for line in err.splitlines() if "note:" in line)
+    note = next(line for line in out.splitlines() if "note:" in line)        # information: standard output
     listed = re.search(r"does not set (.*); they take the paper scenario's values", note).group(1).split(", ")
     assert "gains.k_theta" in listed and "gains.k_omega" not in listed        # what the file sets is not listed
     assert "[drone]" in listed and "simulation.method" in listed and "simulation.dt" not in listed

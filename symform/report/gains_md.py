@@ -18,6 +18,14 @@ def cell(text) -> str:
     return str(text).replace("|", "\\|").replace("\n", " ")
 
 
+def _source(text: str, limit: int = 90) -> str:
+    """The row's source (often the paper's words, with LaTeX) as Unicode text, cut after ``limit`` characters."""
+    from .latex import to_text
+
+    text = " ".join(to_text(text, strict=False).split())
+    return text if len(text) <= limit else text[:limit] + "…"
+
+
 def _n(x) -> str:
     if x is None:
         return "—"
@@ -58,7 +66,7 @@ def feasibility_section(tables, design=None, level: int = 2) -> str:
             where = f"drone {r.drone}, {r.axis}" if r.drone else ""
             name = r.condition + (" *(paper's)*" if r.paper else "")
             st = f"**{r.status}**" if r.status != "pass" else r.status
-            out.append(f"| {cell(name)} | {cell(r.source[:90])} | {_n(r.required)} | {_n(r.given)} | {_n(r.margin)} | "
+            out.append(f"| {cell(name)} | {cell(_source(r.source))} | {_n(r.required)} | {_n(r.given)} | {_n(r.margin)} | "
                        f"{st} | {where} |")
         out.append("")
         for e in feas.p_estimates:

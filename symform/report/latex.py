@@ -255,10 +255,20 @@ def math_to_text(tex: str) -> str:
 _MATH = re.compile(r"\$\$(.+?)\$\$|\$(.+?)\$", re.S)
 
 
-def to_text(text: str) -> str:
+def to_text(text: str, *, strict: bool = True) -> str:
     """``text`` with every ``$...$`` and ``$$...$$`` replaced by :func:`math_to_text` of its contents.
+
+    ``strict=False`` leaves a formula it cannot convert as it was (text written by others).
 
     >>> to_text(r"errors $\\tilde{D}_i$ reaching zero")
     'errors D̃ᵢ reaching zero'
     """
-    return _MATH.sub(lambda m: math_to_text(m.group(1) if m.group(1) is not None else m.group(2)), text)
+    def one(m):
+        try:
+            return math_to_text(m.group(1) if m.group(1) is not None else m.group(2))
+        except ValueError:
+            if strict:
+                raise
+            return m.group(0)
+
+    return _MATH.sub(one, text)

@@ -24,7 +24,7 @@ from ..law import OMEGA_DOT_MODES
 from ..layout import AXES
 from ..scenario import Scenario
 from ..study import STEP_TOLERANCES, Run, run_protocols, step_check
-from . import figures, md
+from . import figures, latex, md
 from .numbers import fmt
 
 __all__ = ["build", "ReportFiles", "Context", "SECTIONS"]
@@ -170,6 +170,7 @@ def _build(scenario: Scenario, out: Path, final: Path, say, realisable, step_che
     text = _markdown(Context(scenario, main, fine, real, checks, figs, time.perf_counter() - t_start, audit,
                              fault_doc))
     if gains_text:                           # issue 10's sections (symform.report.gains_md), before the figures
+        gains_text = latex.to_text(gains_text, strict=False)             # the paper's conditions they quote, as Unicode text
         text = (text.replace("\n## Figures", "\n" + gains_text + "\n## Figures", 1) if "\n## Figures" in text
                 else text + gains_text)
     md_path = write_text(out / "report.md", text)
