@@ -244,7 +244,10 @@ def test_an_interrupted_report_keeps_the_previous_report(tmp_path, monkeypatch):
 #: integration segment (inside simulate's progress hook) until the signal arrives, so the test presses
 #: Ctrl-C at a known point of a real run instead of guessing how long a run takes on a loaded machine.
 _HELD_CHILD = """\
-import sys, time
+import signal, sys, time
+# a child started from a non-interactive shell's background job inherits SIGINT ignored, and Python
+# then installs no KeyboardInterrupt handler: restore it, as an interactive terminal would have it
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from symform import study
 from symform.cli import main
 
@@ -289,7 +292,12 @@ def test_a_real_ctrl_c_keeps_the_finished_run(tmp_path):
         if line.strip() == "COM is integrating":
             proc.send_signal(signal.SIGINT)
             break
-    out, err = proc.communicate(timeout=600)  # a safety net only: the child exits on the signal
+    try:
+        out, err = proc.communicate(timeout=300)  # a safety net only: the child exits on the signal
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        pytest.fail(f"the child ignored SIGINT for 300 s: {lines!r} {out!r} {err!r}")
     assert any(x.strip().startswith("wrote") for x in lines), (lines, out, err)
     assert proc.returncode == 130, (lines, out, err)
     assert "runs that finished: SIDO" in err and "kept " in err
