@@ -22,6 +22,18 @@ from symform.cli import main
 from symform.errors import ResultFileError
 from symform.simulate import SimulationResult, simulate
 
+
+@pytest.fixture(autouse=True)
+def _python_sigint_handler():
+    """Python's KeyboardInterrupt handler in force, whatever this process inherited: a test run started
+    as a background job of a non-interactive shell inherits SIGINT ignored, and then a Ctrl-C (our
+    os.kill(getpid(), SIGINT)) would do nothing. Restored afterwards."""
+    import signal
+
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
 ROOT = Path(symform.__file__).resolve().parent
 
 
