@@ -79,10 +79,9 @@ def measure(n: int, quick: bool) -> dict:
         native.clear_memory_cache()
         t0 = time.perf_counter()
         F = sc.formation("SIDO")
-        chunk = sim_mod.native_chunk(F, DT, EVERY, "rk4")
-        t_sym = time.perf_counter() - t0
-        loop = native.compile_loop(chunk)
+        loop = sim_mod.compile_native(F, DT, EVERY, "rk4")     # what native_loop compiles
         info = loop.info
+        t_sym = time.perf_counter() - t0 - info.generate_s - info.compile_s - info.load_s
         out["build"] = {"symbolic_s": t_sym, "generate_c_s": info.generate_s, "gcc_s": info.compile_s,
                         "load_s": info.load_s, "source_bytes": info.source_bytes,
                         "total_s": t_sym + info.generate_s + info.compile_s + info.load_s}

@@ -210,6 +210,11 @@ class Formation:
     def n(self) -> int:
         return self.topology.n
 
+    @property
+    def level_order(self) -> np.ndarray:
+        """The drones in the order :meth:`couple` evaluates them: level by level (:class:`~symform.coupling.LevelPlan`)."""
+        return self._plan.order
+
     def _loop_plan(self) -> list[np.ndarray]:
         """How the same-instant loop is solved, from the schedule: sets :attr:`loop_method`,
         :attr:`sweeps` and :attr:`contraction`; returns the levels the drones are evaluated in."""
@@ -324,7 +329,7 @@ class Formation:
         th0, dth0, ddth0 = self.leader.function()(t)
         lead = ca.vertcat(th0, dth0, ddth0)
         links = _Links(self, Xb, inputs)
-        kern, hoist = self._hoisted(kernel)
+        kern, hoist = self.hoisted(kernel)
         shared = [] if hoist is None else [hoist(lead, t)]
 
         def mapped(k, s_do):
@@ -355,7 +360,7 @@ class Formation:
             out = [self.from_blocks(o) for o in out]
         return out + [residual]
 
-    def _hoisted(self, kernel: ca.Function):
+    def hoisted(self, kernel: ca.Function):
         """``kernel`` with its subexpressions of the leader and time alone hoisted out.
 
         Returns ``(kernel', H)``: ``kernel'`` takes one more input after ``t`` (the hoisted

@@ -36,7 +36,7 @@ import numpy as np
 from .errors import ParameterError
 from .layout import Block, FormationLayout
 
-__all__ = ["AGG_BLOCK", "accumulator", "initial_aggregate", "DroneMetrics", "Metrics", "compute",
+__all__ = ["AGG_BLOCK", "accumulator", "drone_accumulator", "initial_aggregate", "DroneMetrics", "Metrics", "compute",
            "DEFAULT_DTILDE_THRESHOLD", "FAULT_AGG_FIELDS", "agg_block"]
 
 #: Per-drone quantities accumulated over the steps of a chunk.
@@ -79,11 +79,11 @@ def initial_aggregate(n: int, block: Block | None = None) -> np.ndarray:
     return lay.pack({"last_viol": -1.0})
 
 
-def accumulator(formation) -> ca.Function:
-    """``(agg, signals, t) -> agg'``: fold one step's signals into the chunk aggregate.
+def drone_accumulator(formation) -> ca.Function:
+    """``(agg_i, signals_i, t, lo_i, hi_i) -> agg_i'``: one drone's rule of :func:`accumulator` (SX).
 
-    Built from the formation's signal layout; the per-drone rule is an SX function mapped
-    over the drones with each drone's torque bounds.
+    ``agg_i`` and ``signals_i`` are the drone's blocks of :func:`agg_block` and of the signal
+    layout, ``lo_i``/``hi_i`` its torque bounds (3 each).
     """
     sig_block = formation.signal_layout.block
     block = agg_block(sig_block)
@@ -115,8 +115,19 @@ def accumulator(formation) -> ca.Function:
         new["applied_max"] = ca.fmax(A["applied_max"], ca.fabs(ua))
         new["applied_out_steps"] = A["applied_out_steps"] + ca.fmax(ca.fmax(out_applied[0], out_applied[1]),
                                                                     out_applied[2])
-    per_drone = ca.Function("acc_drone", [a, s, t, lo, hi], [ca.vertcat(*[new[f.name] for f in block])])
+    return ca.Function("acc_drone", [a, s, t, lo, hi], [ca.vertcat(*[new[f.name] for f in block])],
+                       ["agg", "signals", "t", "lo", "hi"], ["agg_next"])
 
+
+def accumulator(formation) -> ca.Function:
+    """``(agg, signals, t) -> agg'``: fold one step's signals into the chunk aggregate.
+
+    Built from the formation's signal layout; the per-drone rule (:func:`drone_accumulator`) is
+    mapped over the drones with each drone's torque bounds.
+    """
+    sig_block = formation.signal_layout.block
+    block = agg_block(sig_block)
+    per_drone = drone_accumulator(formation)
     n = formation.n
     agg = ca.MX.sym("agg", block.size * n)
     sig = ca.MX.sym("signals", formation.signal_layout.size)

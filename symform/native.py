@@ -67,8 +67,8 @@ except ImportError:  # pragma: no cover - Windows: no lock; the renames alone ke
     fcntl = None
 
 __all__ = ["FLAGS", "NativeUnavailable", "BuildInfo", "NativeLoop", "cache_dir", "compiler", "available",
-           "compile_function", "compile_loop", "load_loop", "describe", "source_hash", "tree_digest", "clear_memory_cache",
-           "CacheWarning", "check_entry"]
+           "compile_function", "compile_source", "compile_loop", "compile_loop_source", "load_loop", "describe",
+           "source_hash", "tree_digest", "clear_memory_cache", "CacheWarning", "check_entry"]
 
 #: gcc flags of the compiled path. ``-fPIC`` is required for a shared library and slows
 #: flat generated code (helpers stop inlining: ~1.4x measured on this project's closed
@@ -191,15 +191,25 @@ def compile_function(f: ca.Function, *, flags=FLAGS, extra_source: str = "") -> 
         No compiler, or the compile failed, or no cache folder can be written (the message
         is one line, with the reason).
     """
+    t0 = time.perf_counter()
+    src = source_of(f) + extra_source
+    return compile_source(f.name(), src, flags=flags, generate_s=time.perf_counter() - t0)
+
+
+def compile_source(name: str, src: str, *, flags=FLAGS, generate_s: float = 0.0) -> tuple[ca.Function, BuildInfo]:
+    """The external function ``name`` of the C source ``src``, from the cache or compiled now.
+
+    :func:`compile_function` for a source written elsewhere (e.g. :mod:`symform.native_step`):
+    ``src`` must define ``name`` with CasADi's external-function interface. The cache, its
+    records and its errors are those of :func:`compile_function`.
+    """
     found = compiler()
     if found is None:
         raise NativeUnavailable(f"no C compiler found ({os.environ.get('SYMFORM_CC', 'gcc')!r} is not on PATH)")
     cc, version = found
-    t0 = time.perf_counter()
-    src = source_of(f) + extra_source
-    t_gen = time.perf_counter() - t0
+    t_gen = generate_s
     h = hashlib.sha256()
-    for part in (version, " ".join(flags), ca.__version__, f.name(), src):
+    for part in (version, " ".join(flags), ca.__version__, name, src):
         h.update(part.encode())
         h.update(b"\0")
     key = h.hexdigest()
@@ -215,7 +225,7 @@ def compile_function(f: ca.Function, *, flags=FLAGS, extra_source: str = "") -> 
     t_comp = 0.0 if cached else time.perf_counter() - t1
     t2 = time.perf_counter()
     try:
-        fun = ca.external(f.name(), str(lib))
+        fun = ca.external(name, str(lib))
     except RuntimeError as exc:
         raise NativeUnavailable(f"cannot load {lib}: {str(exc).strip().splitlines()[-1][:200]}") from None
     info = BuildInfo(key, lib, cached, t_gen, t_comp, time.perf_counter() - t2, len(src))
@@ -521,11 +531,27 @@ def compile_loop(f: ca.Function, *, flags=FLAGS, stop: int = -1, index: str | No
             raise NativeUnavailable(f"compile_loop: output {f.name_out(k)!r} of {f.name()!r} must be dense")
     if not -1 <= int(stop) < f.nnz_in(0):
         raise NativeUnavailable(f"compile_loop: stop must be -1 or an index of y (< {f.nnz_in(0)}), received {stop}")
-    fun, info = compile_function(f, flags=flags, extra_source=_LOOP_C.replace("@NAME@", f.name()))
+    t0 = time.perf_counter()
+    src = source_of(f)
     sizes = tuple(int(f.nnz_out(k)) for k in range(f.n_out()))
+    return compile_loop_source(f.name(), src, sizes, flags=flags, stop=stop, index=index,
+                               generate_s=time.perf_counter() - t0)
+
+
+def compile_loop_source(name: str, src: str, sizes: tuple, *, flags=FLAGS, stop: int = -1, index: str | None = None,
+                        generate_s: float = 0.0) -> NativeLoop:
+    """:func:`compile_loop` for a C source written elsewhere (:func:`compile_source`): ``name`` is
+    ``(y) -> (y_next, ...)`` with outputs of ``sizes`` (dense), ``y_next`` the size of ``y``."""
+    if not -1 <= int(stop) < sizes[0]:
+        raise NativeUnavailable(f"compile_loop: stop must be -1 or an index of y (< {sizes[0]}), received {stop}")
+    fun, info = compile_source(name, src + _LOOP_C.replace("@NAME@", name), flags=flags, generate_s=generate_s)
+    got = tuple(int(fun.nnz_out(k)) for k in range(fun.n_out()))
+    if fun.n_in() != 1 or got != tuple(sizes) or fun.nnz_in(0) != sizes[0]:
+        raise NativeUnavailable(f"compile_loop: {name!r} compiled with outputs {got} and input {fun.nnz_in(0)}, "
+                                f"expected outputs {tuple(sizes)} and input {sizes[0]}")
     if index is not None:
-        _write_index(index, flags, info, f.name(), sizes)
-    return NativeLoop(fun, info, sizes, stop=stop)
+        _write_index(index, flags, info, name, tuple(sizes))
+    return NativeLoop(fun, info, tuple(sizes), stop=stop)
 
 
 # ---------------------------------------------------------------------- the index: a cheap key

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from symform import graph, scenario as scn, simulate as sim_mod, stability
+from symform import graph, scenario as scn, simulate as sim_mod, stability, stepping
 from symform.errors import IntegrationError, ParameterError, StabilityWarning
 from symform.law import PROTOCOLS, Gains
 from symform.layout import AXES
@@ -61,7 +61,7 @@ def _rk_increment(method, z):
     asserted on) as the source of R. Returning R - 1 rather than R keeps |R|^2 - 1 =
     2 Re(R - 1) + |R - 1|^2 accurate when |z| is tiny.
     """
-    tab = sim_mod._TABLEAU[method]                      # ((c_i, w_i), ...): k_i = f(x + c_i h k_(i-1))
+    tab = stepping.TABLEAU[method]                        # ((c_i, w_i), ...): k_i = f(x + c_i h k_(i-1))
     k, acc = 0.0, 0.0
     for c, w in tab:
         k = z * (1 + c * k)                                 # h k_i for x = 1
