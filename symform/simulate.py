@@ -537,9 +537,39 @@ def _run_fixed(formation, x0, dt, sample_every, n_chunks, method, progress, back
 #: Evaluation backends of the fixed-step methods.
 BACKENDS = options.BACKENDS
 
+class _ForkSafeRLock:
+    """A re-entrant lock renewed in a forked child.
+
+    A process pool or a LocalCluster that forks while another thread holds the lock would give
+    its workers a lock held by a thread they do not have: their first simulation would wait
+    forever. The child gets a fresh lock (its forking thread runs the worker's code, never the
+    parent's ``with`` block, so nothing in the child releases the old one).
+    """
+
+    def __init__(self):
+        self._lock = threading.RLock()
+        if hasattr(os, "register_at_fork"):
+            os.register_at_fork(after_in_child=self._renew)
+
+    def _renew(self) -> None:
+        self._lock = threading.RLock()
+
+    def acquire(self, blocking: bool = True, timeout: float = -1) -> bool:
+        return self._lock.acquire(blocking, timeout)
+
+    def release(self) -> None:
+        self._lock.release()
+
+    def __enter__(self):
+        return self._lock.__enter__()
+
+    def __exit__(self, *exc):
+        return self._lock.__exit__(*exc)
+
+
 # CasADi's symbolic layer is not thread-safe: every build and every VM evaluation done for
 # a simulation holds this lock. Compiled runs (a ctypes call that releases the GIL) do not.
-VM_LOCK = threading.RLock()
+VM_LOCK = _ForkSafeRLock()
 _WARNED: set = set()
 
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -9,7 +10,7 @@ import pytest
 from conftest import hand_rk4
 from scipy.integrate import solve_ivp
 
-from symform import graph, law, metrics, model, observer, scenario
+from symform import graph, law, metrics, model, observer, scenario, simulate as sim_mod
 from symform.closedloop import Formation
 from symform.errors import IntegrationError, ParameterError, ResultFileError, StabilityWarning
 from symform.simulate import SimulationResult, simulate
@@ -208,3 +209,30 @@ def test_scenario_run_uses_its_initial_conditions():
     F = sc.formation("COM")
     r = simulate(F, F.initial_state(sc.theta0, sc.omega0), dt=sc.sim.dt, horizon=sc.sim.horizon)
     assert np.all(r.state("theta")[0] == 0.01)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+def test_a_fork_while_another_thread_holds_the_vm_lock_gives_the_child_a_free_lock():
+    """A process pool forking while a thread runs a VM simulation must not hand its workers a held lock."""
+    import threading
+
+    held, done = threading.Event(), threading.Event()
+
+    def hold():
+        with sim_mod.VM_LOCK:
+            held.set()
+            done.wait()
+
+    t = threading.Thread(target=hold)
+    t.start()
+    held.wait()
+    try:
+        pid = os.fork()
+        if pid == 0:                                    # the child: the holder thread does not exist here
+            # 10 s is a deadlock guard, not a timing assumption: a free lock is taken at once
+            os._exit(0 if sim_mod.VM_LOCK.acquire(timeout=10) else 1)
+        _, status = os.waitpid(pid, 0)
+    finally:
+        done.set()
+        t.join()
+    assert os.waitstatus_to_exitcode(status) == 0, "the forked child found VM_LOCK held by a thread it does not have"
