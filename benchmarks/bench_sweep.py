@@ -14,8 +14,12 @@ kept busy (the Dask workers' and nannies' own CPU, read from ``/proc``, is not c
 "other": they are not this process's waited-for children), and the median time of one run
 measured *inside* its worker (the records' ``wall_s``): a difference there is the run
 computing slower, not the executor's overhead between runs. ``--repeat K`` measures the whole
-set K times, interleaved, and the verdicts use the median of each executor's walls (on a
-shared machine one measurement of each varies by up to 2x).
+set K times, interleaved (the order rotated each time, so that no executor always runs first),
+and the verdicts use the median of each executor's walls (on a shared machine one measurement
+of each varies by up to 2x); ``--warmup W`` (default 1) runs the whole set W times before,
+uncounted: in a fresh process the first executors measured ran about 1.6x slower per run
+*inside* their workers (44 vs 71 ms, same code, 2026-12-17), which is not the executors'
+overhead.
 
 Targets (issue 11): 2 workers >= 1.8 x 1 worker; Dask LocalCluster(2) <= 1.15 x 2 local
 processes. The Dask target applies to the figure *with its start* (what ``symform sweep
@@ -88,6 +92,9 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", type=int, default=256)
     ap.add_argument("--horizon", type=float, default=1.0)
     ap.add_argument("--repeat", type=int, default=1, help="measure every executor this many times, interleaved")
+    ap.add_argument("--warmup", type=int, default=1,
+                    help="whole uncounted repetitions first (the first executors started in a fresh process ran "
+                         "1.6x slower per run, measured, on this machine)")
     ap.add_argument("--no-dask", action="store_true")
     ap.add_argument("--json", help="also write the figures to this JSON file")
     args = ap.parse_args(argv)
@@ -144,19 +151,24 @@ def main(argv=None) -> int:
         except ImportError:
             print("  dask.distributed not installed: pip install 'symform[dask]'")
             have_dask = False
-    for rep in range(args.repeat):
-        if args.repeat > 1:
-            print(f"repetition {rep + 1}")
-        timed("processes, 1 worker", lambda: sweep.make_executor("processes", 1))
-        timed("processes, 2 workers", lambda: sweep.make_executor("processes", 2))
-        timed("threads, 2", lambda: sweep.make_executor("threads", 2))
-        if have_dask:
-            ex, close = timed("Dask LocalCluster(2), with start", lambda: sweep.make_executor(dask_local=2),
-                              close_after=False, is_dask=True)
-            try:
-                timed("Dask LocalCluster(2), running", lambda: (ex, lambda: None), is_dask=True)
-            finally:
-                close()
+    def dask_pair():
+        ex, close = timed("Dask LocalCluster(2), with start", lambda: sweep.make_executor(dask_local=2),
+                          close_after=False, is_dask=True)
+        try:
+            timed("Dask LocalCluster(2), running", lambda: (ex, lambda: None), is_dask=True)
+        finally:
+            close()
+
+    order = [lambda: timed("processes, 1 worker", lambda: sweep.make_executor("processes", 1)),
+             lambda: timed("processes, 2 workers", lambda: sweep.make_executor("processes", 2)),
+             lambda: timed("threads, 2", lambda: sweep.make_executor("threads", 2))]
+    order += [dask_pair] if have_dask else []
+    for rep in range(-args.warmup, args.repeat):
+        print("warm-up (not counted)" if rep < 0 else f"repetition {rep + 1}" if args.repeat > 1 else "", flush=True)
+        for k in range(len(order)):                          # rotated: no executor always runs first
+            order[(k + max(rep, 0)) % len(order)]()
+        if rep < 0:
+            results.clear()
     return _verdicts(results, args)
 
 
