@@ -93,8 +93,7 @@ def test_certificate_of_the_user_law_expands_to_zero(sc, der):
         assert all(x >= 0 for x in d["D"]) and sp.expand(d["identity"]) == 0
 
 
-@pytest.mark.slow   # ~7 min of SymPy on the curved virtual control (measured on a loaded 2-core machine)
-def test_cannot_certify_says_why(sc):
+def test_cannot_certify_says_why(sc):   # 4.3 s alone, 1.8 s in this file (loaded 2-core machine); was ~7 min
     """A candidate that is not quadratic, and error dynamics that are not affine: named, not certified."""
     quartic = CFG.with_(definition=HALF_K.with_(lyapunov=lambda s: ca.sumsqr(s.e_theta) ** 2 + ca.sumsqr(s.e_omega)))
     cert = lyapunov.certify(sc, quartic)
@@ -107,8 +106,8 @@ def test_cannot_certify_says_why(sc):
 
 
 def test_a_quartic_candidate_is_named_not_quadratic():
-    """The quartic half of test_cannot_certify_says_why in the default run (seconds since derive settles
-    "not a quadratic form" from the Hessian of V at random states); the dynamics stay the affine half-K ones."""
+    """The quartic half of test_cannot_certify_says_why at the level of derive (which settles "not a quadratic
+    form" from the Hessian of V at random states); the dynamics stay the affine half-K ones."""
     quartic = CFG.with_(definition=HALF_K.with_(lyapunov=lambda s: ca.sumsqr(s.e_theta) ** 2 + ca.sumsqr(s.e_omega)))
     d = lyapunov.derive(quartic.with_(omega_dot="exact"))
     assert not d.certifiable and d.P is None and "not a quadratic form" in d.why and "affine" not in d.why
