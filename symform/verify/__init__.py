@@ -9,5 +9,23 @@ loop), ``provenance`` (the paper's numbers traced through the expression graph),
 (symmetries of a scenario and the entries they force equal), ``sensitivity`` (the tables under
 every reading of the open choices), ``horizon`` (long runs and the ultimate bound), ``second``
 (what the paper report takes from them).
+
+The package re-exports ``Claim``, ``Space``, ``Verdict``, ``check`` and ``check_all`` from
+``claims`` on first access (PEP 562): importing a submodule such as ``second`` or ``horizon``,
+as the report does when it renders from the results cache, does not import ``claims`` with it.
 """
-from .claims import Claim, Space, Verdict, check, check_all  # noqa: F401
+from __future__ import annotations
+
+import importlib
+
+__all__ = ["Claim", "Space", "Verdict", "check", "check_all"]
+
+
+def __getattr__(name: str):
+    if name in __all__:
+        return getattr(importlib.import_module(".claims", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

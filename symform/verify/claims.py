@@ -37,10 +37,11 @@ from typing import Callable, Sequence
 
 import casadi as ca
 import numpy as np
-import sympy as sp
 
-from ..bridge import function_to_sympy
 from ..errors import ParameterError
+
+# SymPy (and the CasADi-to-SymPy bridge) are imported where an exact check needs them: reading
+# verdicts back, e.g. a report rendered from the results cache, does not import SymPy (~1 s).
 
 __all__ = ["Space", "Claim", "Verdict", "check", "check_all", "simplify_residual", "VerdictSet", "json_default", "HOLD_TOL", "FAIL_TOL", "VERDICTS"]
 
@@ -76,6 +77,8 @@ class Space:
     presenter: Callable | None = None     # cosmetic rewriting of residuals for display only
 
     def __post_init__(self):
+        import sympy as sp
+
         syms = []
         for name, sx, labels in self.inputs:
             if sx.numel() != len(labels):
@@ -352,7 +355,11 @@ def _numeric(claim: Claim, rng, n: int):
 
 
 # ---------------------------------------------------------------------- exact
-_NONRATIONAL = (sp.sign, sp.Abs, sp.sin, sp.cos, sp.tan, sp.exp, sp.log, sp.Min, sp.Max, sp.Piecewise)
+def _nonrational() -> tuple:
+    """The SymPy functions that make a residual non-rational (:func:`simplify_residual` then tries ``simplify``)."""
+    import sympy as sp
+
+    return (sp.sign, sp.Abs, sp.sin, sp.cos, sp.tan, sp.exp, sp.log, sp.Min, sp.Max, sp.Piecewise)
 
 
 def simplify_residual(e):
@@ -362,13 +369,15 @@ def simplify_residual(e):
     residual here once ``sgn``/``sqrt`` terms cancel structurally); :func:`sympy.simplify`
     is tried only when non-rational functions remain and the expression is small.
     """
+    import sympy as sp
+
     e = sp.expand(e)
     if e == 0:
         return e
     e = sp.cancel(sp.together(e))
     if e == 0:
         return e
-    nonrational = e.has(*_NONRATIONAL) or any(not p.exp.is_Integer for p in e.atoms(sp.Pow))
+    nonrational = e.has(*_nonrational()) or any(not p.exp.is_Integer for p in e.atoms(sp.Pow))
     if nonrational and sp.count_ops(e) < 300:
         s = sp.simplify(e)
         if s == 0:
@@ -378,6 +387,8 @@ def simplify_residual(e):
 
 def _show(e, presenter, limit: int = 1500) -> tuple[str, str]:
     """Plain-text (SymPy syntax) and LaTeX forms of a residual component, cut at ``limit`` characters."""
+    import sympy as sp
+
     if presenter is not None and sp.count_ops(e) < 400:
         e = presenter(e)
     text, latex = sp.sstr(e), sp.latex(e) if sp.count_ops(e) < 400 else ""
@@ -387,6 +398,8 @@ def _show(e, presenter, limit: int = 1500) -> tuple[str, str]:
 
 
 def _rational_point(space: Space, point) -> dict:
+    import sympy as sp
+
     subs = {}
     for syms, vals in zip(space.sympy_symbols, point):
         for s, v in zip(syms, np.ravel(vals)):
@@ -396,6 +409,10 @@ def _rational_point(space: Space, point) -> dict:
 
 def _exact(claim: Claim, point):
     """Returns (verdict, residual text, residual latex, detail)."""
+    import sympy as sp
+
+    from ..bridge import function_to_sympy
+
     space = claim.space
     res_fun = ca.Function("res", [sx for _, sx, _ in space.inputs], [ca.vec(claim.lhs - claim.rhs)])
     (R,) = function_to_sympy(res_fun, space.sympy_symbols)
@@ -425,6 +442,8 @@ def _exact_inequality(claim: Claim, R, point):
     The residual of an inequality is not simplified (it need not vanish); it is shown only
     through the counterexample's value.
     """
+    import sympy as sp
+
     space = claim.space
     text, latex = "", ""
     comps = list(R)
