@@ -94,6 +94,30 @@ def findings(st) -> list[str]:
     return out
 
 
+def recorded_command(argv: list[str], out: Path) -> str:
+    """The command line to record in the report, with ``--out`` relative to the repository when inside it.
+
+    A report written with ``--out /abs/checkout/reports/corrected_law`` records
+    ``--out reports/corrected_law``, so it reads the same from any checkout; a folder outside the
+    repository is kept as given.
+    """
+    repo = HERE.parent.resolve()
+    try:
+        shown = str(out.resolve().relative_to(repo))
+    except ValueError:
+        shown = str(out)
+    words, i = [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a == "--out" and i + 1 < len(argv):
+            words += [a, shown]
+            i += 2
+            continue
+        words.append("--out=" + shown if a.startswith("--out=") else a)
+        i += 1
+    return " ".join(["python analysis/corrected_law.py", *words])
+
+
 def main(argv: list[str] | None = None) -> int:
     from symform import lawstudy, scenario
     from symform.report import faults as fault_report
@@ -156,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
                 st.c_checks.append(lawstudy.c_check(sc, "SIDO+", 1.0, tmp))
         say.advance()
     st.notes += findings(st)
-    st.meta = {"command": "python analysis/corrected_law.py " + " ".join(argv or sys.argv[1:]),
+    st.meta = {"command": recorded_command(sys.argv[1:] if argv is None else argv, out),
                "paper_horizon_s": sc.sim.horizon, "fault_horizon_s": fault_h or "each scenario's own",
                "backend": backend or "auto", "claim_points": args.points,
                "wall_time_s": round(time.perf_counter() - t0, 1)}
