@@ -21,7 +21,8 @@ import pytest
 
 from conftest import hand_rk4
 from symform import faults as fl
-from symform import graph, metrics, native, scenario
+from symform import graph, metrics, native, native_step, scenario
+from symform.metrics import agg_block
 from symform.closedloop import Formation
 from symform.errors import IntegrationError, ParameterError, ScenarioError
 from symform.faults import ActuatorFault, Delay, LinkLoss, Noise, Switch, UnreachableWarning
@@ -80,6 +81,20 @@ def test_without_faults_results_are_bit_identical_to_before(topo, protocol, back
     r = simulate(F, x0, dt=DT, horizon=0.03, sample_every=10, backend=backend)
     got = tuple(hashlib.sha256(np.ascontiguousarray(getattr(r, k)).tobytes()).hexdigest()
                 for k in ("x", "signals", "aggregates"))
+    if backend == "native" and native_step.unsupported(F, "rk4") is None:
+        # The compiled path is symform.native_step here: the trajectory and signals are the
+        # pre-fault bits; of the aggregates only cons_sumsq moves, by a few ulp: the flat SX
+        # chunk the digests were recorded with folded sq(sqrt(s)) into s, native_step squares
+        # the consistency it computed (as the mapped CasADi chunk does, bit for bit).
+        assert got[:2] == DIGESTS[(topo, protocol)][:2], f"expected the pre-fault x, signals digests, received {got}"
+        ref = simulate(F, x0, dt=DT, horizon=0.03, sample_every=10, backend="vm").aggregates
+        ab = agg_block(F.signal_layout.block)
+        cons = np.zeros(ab.size, dtype=bool)
+        cons[ab.slice("cons_sumsq")] = True
+        cons = np.tile(cons, F.n)
+        assert np.array_equal(r.aggregates[:, ~cons], ref[:, ~cons])
+        assert np.allclose(r.aggregates[:, cons], ref[:, cons], rtol=1e-15, atol=0)      # a few ulp
+        return
     assert got == DIGESTS[(topo, protocol)], "expected the pre-fault digests (x, signals, aggregates), received " \
                                              f"{got}"
 

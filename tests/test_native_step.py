@@ -138,17 +138,14 @@ def test_loop_function_is_a_casadi_external_with_the_chunks_interface():
     assert np.array_equal(out[:, 1], np.array(f(y0 * 0.5)[0]).ravel())
 
 
-def test_native_loop_uses_it_above_the_flat_size_and_falls_back_where_unsupported():
-    F = formation(n=sim_mod.NATIVE_EXPAND_UP_TO + 2)
-    loop = sim_mod.native_loop(F, DT, 10, "rk4", required=True)
-    assert hasattr(ctypes.CDLL(str(loop.info.library)), "sf_stage0")              # native_step's library
-    ring = formation(topo=graph.ring(sim_mod.NATIVE_EXPAND_UP_TO + 2))
+def test_native_loop_uses_it_where_supported_and_falls_back_elsewhere():
+    for F in (formation(n=sim_mod.NATIVE_EXPAND_UP_TO + 2), formation(topo=graph.paper_default())):
+        loop = sim_mod.native_loop(F, DT, 10, "rk4", required=True)
+        assert hasattr(ctypes.CDLL(str(loop.info.library)), "sf_stage0"), F.n     # native_step's library
+    ring = formation(topo=graph.ring(4))
     assert "jacobi" in native_step.unsupported(ring, "rk4")
     loop = sim_mod.native_loop(ring, DT, 10, "rk4", required=True)
-    assert not hasattr(ctypes.CDLL(str(loop.info.library)), "sf_stage0")          # CasADi's chunk
-    small = formation(topo=graph.paper_default())
-    loop = sim_mod.native_loop(small, DT, 10, "rk4", required=True)
-    assert not hasattr(ctypes.CDLL(str(loop.info.library)), "sf_stage0")          # the flat chunk
+    assert not hasattr(ctypes.CDLL(str(loop.info.library)), "sf_stage0")          # CasADi's (flat) chunk
 
 
 def test_unsupported_names_the_reason():
