@@ -84,13 +84,18 @@ class _Parts:
     """The CasADi functions the interval calls, built from the formation's symbolic pieces."""
 
     def __init__(self, formation, dt: float, method: str, envelope):
-        self.stages, self.hoists = [], []
+        self.stages, self.hoists, self.shared, self.same = [], [], [], []
+        t = ca.SX.sym("t")
+        lead = ca.vertcat(*formation.leader.function()(t))
         for i, kern in enumerate(stage_kernels(formation, dt, method)):
             hk, hoist = formation.hoisted(kern)
             self.stages.append(_renamed(hk, f"sf_stage{i}"))
-            self.hoists.append(None if hoist is None else _renamed(hoist, f"sf_hoist{i}"))
-        t = ca.SX.sym("t")
-        self.lead = ca.Function("sf_lead", [t], [ca.vertcat(*formation.leader.function()(t))], ["t"], ["leader"])
+            self.hoists.append(hoist)
+            # the leader and the kernel's hoisted terms of (leader, t), one function: sin(0.5 t) once
+            outs = [lead] + ([] if hoist is None else [hoist(lead, t)])
+            self.shared.append(ca.Function(f"sf_shared{i}", [t], ca.cse(outs)))
+            # a stage at the same time as the one before it, with the same shared terms, reuses them
+            self.same.append(i > 0 and _expressions(self.shared[i]) == _expressions(self.shared[i - 1]))
         x = ca.MX.sym("x", formation.layout.size)
         theta = ca.reshape(x, formation.law.state.size, formation.n)[formation.law.state.slice("theta"), :]
         self.cons = ca.Function("sf_cons", [x], [ca.densify(formation.consistency(theta))], ["x"], ["consistency"])
@@ -102,7 +107,12 @@ class _Parts:
                                    ["x_next", "t_next", "env"], ["env_next"])
 
     def all(self) -> list:
-        return [f for f in self.stages + self.hoists + [self.lead, self.cons, self.acc, self.env] if f is not None]
+        return [f for f in self.stages + self.shared + [self.cons, self.acc, self.env] if f is not None]
+
+
+def _expressions(f: ca.Function) -> str:
+    """``f``'s outputs as text, of its own inputs (two functions print alike iff they compute alike)."""
+    return str(f.call(f.sx_in()))
 
 
 def _renamed(f: ca.Function, name: str) -> ca.Function:
@@ -161,6 +171,7 @@ def _constants(formation, dt: float, method: str, parts: _Parts, mem: Memory) ->
     out += "#define SF_NX (SF_N * SF_NB)\n"
     out += f"static const casadi_real sf_dt = {float(dt).hex()};\n"
     out += _c_array("casadi_real", "sf_tc", [c * dt for c, _ in TABLEAU[method]])   # stage times t + c dt
+    out += _c_array("casadi_int", "sf_same", [int(v) for v in parts.same])
     out += _c_array("casadi_int", "sf_order", formation.level_order)
     out += _c_array("casadi_int", "sf_ptr", ptr) + _c_array("casadi_int", "sf_idx", idx)
     out += _c_array("casadi_real", "sf_a", a)
@@ -189,10 +200,10 @@ def _stage_calls(parts: _Parts) -> str:
     return "\n".join(cases)
 
 
-def _hoist_calls(parts: _Parts) -> str:
-    cases = [f"    case {s}: if ({h.name()}(arg, res, iw, w, 0)) return 1; break;"
-             for s, h in enumerate(parts.hoists) if h is not None]
-    return "\n".join(cases) or "    default: break;"
+def _shared_calls(parts: _Parts) -> str:
+    """The ``switch`` that evaluates stage ``s``'s shared terms (the leader, the hoisted ones) at ``ti``."""
+    return "\n".join(f"    case {s}: if ({f.name()}(arg, res, iw, w, 0)) return 1; break;"
+                     for s, f in enumerate(parts.shared))
 
 
 _DRIVER = r"""
@@ -219,16 +230,17 @@ typedef struct {
 } sf_bufs;
 
 /* Stage s of every drone, in level order: in -> out (the stage states), kin -> kout (the RK sums). */
-static int sf_stage(casadi_int s, casadi_real ti, const casadi_real* x, const casadi_real* in, casadi_real* out,
+static int sf_stage(casadi_int s, casadi_real ti, casadi_real tprev, const casadi_real* x, const casadi_real* in,
+                    casadi_real* out,
                     const casadi_real* kin, casadi_real* kout, casadi_real* sig, casadi_real t, casadi_real* agg,
                     sf_bufs* B, const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w) {
   casadi_int oi, i, r;
   casadi_real *tx = B->tx, *sto = B->sto, *sdo = B->sdo, *lead = B->lead, *hz = B->hz, *cons = B->cons;
-  arg[0] = &ti; res[0] = lead;
-  if (sf_lead(arg, res, iw, w, 0)) return 1;
-  arg[0] = lead; arg[1] = &ti; res[0] = hz;
-  switch (s) {
-@HOISTS@
+  if (!(sf_same[s] && ti == tprev)) {
+    arg[0] = &ti; res[0] = lead; res[1] = hz;
+    switch (s) {
+@SHARED@
+    }
   }
   for (oi = 0; oi < SF_N; ++oi) {
     i = sf_order[oi];
@@ -250,15 +262,17 @@ static int sf_stage(casadi_int s, casadi_real ti, const casadi_real* x, const ca
 static int sf_step(const casadi_real* x, casadi_real* xn, casadi_real k, casadi_real* sig, casadi_real* agg,
                    sf_bufs* B, const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w) {
   casadi_int s, r;
-  casadi_real t = k * sf_dt;
+  casadi_real t = k * sf_dt, tprev = t;
   const casadi_real* in = x;
   arg[0] = x; res[0] = B->cons;
   if (sf_cons(arg, res, iw, w, 0)) return 1;
   for (s = 0; s < SF_NSTAGE; ++s) {
     casadi_real ti = sf_tc[s] != 0.0 ? t + sf_tc[s] : t;
     casadi_real* out = s == SF_NSTAGE - 1 ? xn : B->xs[s % 2];
-    if (sf_stage(s, ti, x, in, out, s ? B->kk[(s - 1) % 2] : 0, B->kk[s % 2], sig, t, agg, B, arg, res, iw, w))
+    if (sf_stage(s, ti, tprev, x, in, out, s ? B->kk[(s - 1) % 2] : 0, B->kk[s % 2], sig, t, agg, B,
+                 arg, res, iw, w))
       return 1;
+    tprev = ti;
     if (s == 0) {                       /* the shared signals: theta0, dtheta0 at t, the loop residual (none) */
       for (r = 0; r < 6; ++r) sig[SF_N * SF_NSB + r] = B->lead[r];
       sig[SF_N * SF_NSB + 6] = 0.0;
@@ -357,7 +371,7 @@ def _driver(formation, dt: float, sample_every: int, method: str, parts: _Parts,
     """The C of the interval and its external-function interface, appended to CasADi's functions."""
     fs = parts.all()
     src = (_DRIVER.replace("@CONSTANTS@", _constants(formation, dt, method, parts, mem))
-           .replace("@HOISTS@", _hoist_calls(parts)).replace("@STAGES@", _stage_calls(parts))
+           .replace("@SHARED@", _shared_calls(parts)).replace("@STAGES@", _stage_calls(parts))
            .replace("@EVERY@", str(int(sample_every))))
     work = {"@SZ_ARG@": 1 + max(f.sz_arg() for f in fs), "@SZ_RES@": 3 + max(f.sz_res() for f in fs),
             "@SZ_IW@": max(f.sz_iw() for f in fs), "@SZ_W@": max(f.sz_w() for f in fs),
