@@ -113,7 +113,7 @@ def measure(n: int, quick: bool) -> dict:
 
         # 3. symform compiled vs C, interleaved, best of reps
         steps = steps_for(n, 0.15 if quick else 0.5)
-        reps = 3 if quick else 7
+        reps = 3 if quick else 11                 # pairs: the median of 11 is steadier on a shared VM than of 7
         chunks = steps // EVERY
         outs = [np.zeros((chunks, k)) for k in loop.sizes]
         cout = cb.outputs(chunks)
