@@ -13,7 +13,11 @@ one exactly (checked). Printed beside each figure: the load average, the cores o
 kept busy (the Dask workers' and nannies' own CPU, read from ``/proc``, is not counted as
 "other": they are not this process's waited-for children), and the median time of one run
 measured *inside* its worker (the records' ``wall_s``): a difference there is the run
-computing slower, not the executor's overhead between runs. ``--repeat K`` measures the whole
+computing slower, not the executor's overhead between runs. From those, each executor's time
+*outside the runs* (its wall minus the runs' own time over its workers: start, scheduling,
+workers idle at the end) is printed too, and the Dask overhead computed from it beside the
+raw figure: the raw one carries the machine's drift (the same runs took 45 ms and 71 ms minutes
+apart on 2026-12-17), the outside-the-runs one does not. ``--repeat K`` measures the whole
 set K times, interleaved (the order rotated each time, so that no executor always runs first),
 and the verdicts use the median of each executor's walls (on a shared machine one measurement
 of each varies by up to 2x); ``--warmup W`` (default 1) runs the whole set W times before,
@@ -81,10 +85,10 @@ def _dask_pids(ex) -> list:
             if p != os.getpid()]
 
 
-def _median_run_ms(folder: Path) -> float:
+def _run_walls(folder: Path) -> list:
+    """The wall time of every run measured inside its worker (the saved records' ``wall_s``)."""
     walls = [json.loads(f.read_text()).get("wall_s") for f in (folder / "runs").glob("*.json")]
-    walls = [w for w in walls if w is not None]
-    return 1000 * statistics.median(walls) if walls else float("nan")
+    return [w for w in walls if w is not None]
 
 
 def main(argv=None) -> int:
@@ -131,15 +135,21 @@ def main(argv=None) -> int:
                     if close_after:
                         close()
                 wall = time.perf_counter() - t0
-            run_ms = _median_run_ms(Path(tmp))
+            walls = _run_walls(Path(tmp))
+        run_ms = 1000 * statistics.median(walls) if walls else float("nan")
+        workers = 1 if label.endswith("1 worker") else 2
+        # what the executor adds to the runs' own time: start, scheduling, idle workers at the end
+        outside = wall - sum(walls) / workers
         other = max(0.0, load.cores - dask_cpu / wall)
         if serial is None:
             serial = table
         same = table.rows == serial.rows
         results.setdefault(label, []).append({"wall_s": wall, "runs_per_s": args.runs / wall, "other_cores": other,
                                               "load_average": os.getloadavg()[0], "run_ms_median": run_ms,
+                                              "outside_runs_s": outside,
                                               "same_table": same, "failed": len(table.failed)})
         print(f"  {label:34s} {wall:7.2f} s  {args.runs / wall:6.2f} runs/s  one run {run_ms:6.1f} ms  "
+              f"outside the runs {outside:5.2f} s  "
               f"other cores {other:.2f}  load {os.getloadavg()[0]:5.2f}{'' if same else '  TABLE DIFFERS'}",
               flush=True)
         return ex, close
@@ -190,6 +200,15 @@ def _verdicts(results: dict, args) -> int:
             target = "the target's figure" if k == "with start" else "for comparison"
             print(f"{'PASS' if o <= 0.15 else 'FAIL'}  Dask LocalCluster(2) ({k}; {target}) over 2 local processes "
                   f"<= 15 %: {100 * o:+.1f} %")
+        # the same comparison with the machine's drift taken out: what each executor adds outside the
+        # runs' own time (measured inside the workers), over the 2 processes' whole wall
+        out_med = {k: statistics.median(v["outside_runs_s"] for v in vs) for k, vs in results.items()}
+        for k in ("with start", "running"):
+            o = (out_med[f"Dask LocalCluster(2), {k}"] - out_med["processes, 2 workers"]) / med["processes, 2 workers"]
+            verdicts[f"dask_overhead_outside_runs_{k.replace(' ', '_')}"] = o
+            print(f"      Dask ({k}) outside the runs, minus the 2 processes', over their wall: {100 * o:+.1f} % "
+                  f"({out_med[f'Dask LocalCluster(2), {k}']:.2f} s vs {out_med['processes, 2 workers']:.2f} s; "
+                  f"the runs' own speed drifts on this machine, this does not)")
     same = all(v["same_table"] for vs in results.values() for v in vs)
     print(f"all tables equal the first: {same}; load average now {os.getloadavg()[0]:.2f}")
     if args.json:
