@@ -199,8 +199,12 @@ def simulate(formation, x0=None, *, dt: float, horizon: float, sample_every: int
         from .stability import step_limit
         from .errors import StabilityWarning
 
-        lim = step_limit(formation.topology, formation.gains, method, antisat=formation.config.antisat,
-                         faults=formation.faults, horizon=float(horizon))
+        key = ("step_limit", method, float(horizon))             # per formation: a sweep's runs share it
+        cache = formation.__dict__.setdefault("_sim_cache", {})
+        if key not in cache:
+            cache[key] = step_limit(formation.topology, formation.gains, method, antisat=formation.config.antisat,
+                                    faults=formation.faults, horizon=float(horizon))
+        lim = cache[key]
         if dt > lim.dt_max:
             warnings.warn(lim.message(dt), StabilityWarning, stacklevel=2)
     wall = _time.perf_counter()
