@@ -25,6 +25,12 @@ uncounted: in a fresh process the first executors measured ran about 1.6x slower
 *inside* their workers (44 vs 71 ms, same code, 2026-12-17), which is not the executors'
 overhead.
 
+Before each repetition and at the end, the machine's *parallel ceiling* is measured: the paper's
+compiled loop alone in a worker process, then two copies at once; ``2 t_alone / t_together``
+bounds what any 2 workers can give CPU-bound runs (2 on two idle independent cores; this VM's
+two vCPUs gave less while other tenants of the host were busy). It is printed beside the
+2-worker verdict.
+
 Targets (issue 11): 2 workers >= 1.8 x 1 worker; Dask LocalCluster(2) <= 1.15 x 2 local
 processes. The Dask target applies to the figure *with its start* (what ``symform sweep
 --dask-local 2`` costs a user); the running-cluster figure is printed beside it.
@@ -91,6 +97,37 @@ def _run_walls(folder: Path) -> list:
     return [w for w in walls if w is not None]
 
 
+def _one_loop(steps: int) -> float:
+    """Wall seconds of the paper's compiled closed loop over ``steps`` steps (in a fresh process)."""
+    import numpy as np
+
+    from symform import scenario, simulate as sim
+
+    sc = scenario.paper()
+    F = sc.formation("SIDO")
+    loop = sim.native_loop(F, sc.sim.dt, sc.sim.sample_every, sc.sim.method, required=True)
+    y0 = np.concatenate([F.initial_state(np.full((F.n, 3), 0.05), np.zeros((F.n, 3))), [0.0]])
+    loop.run(y0, 100)
+    t0 = time.perf_counter()
+    loop.run(y0, steps // sc.sim.sample_every)
+    return time.perf_counter() - t0
+
+
+def parallel_ceiling(steps: int = 200_000) -> dict:
+    """What 2 workers can give on this machine now: the same compiled loop alone, then 2 at once.
+
+    ``ceiling = 2 t_alone / t_together`` bounds any 2-worker speedup of CPU-bound runs; on 2
+    independent idle cores it is 2. Each copy runs in its own process (forked pool), no I/O.
+    """
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(2) as pool:
+        list(pool.map(_one_loop, [2000, 2000]))                  # start and load both workers
+        alone = pool.submit(_one_loop, steps).result()
+        together = max(pool.map(_one_loop, [steps, steps]))
+    return {"alone_s": alone, "together_s": together, "ceiling": 2 * alone / together}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=256)
@@ -116,6 +153,13 @@ def main(argv=None) -> int:
 
     results: dict[str, list] = {}
     serial = None
+    ceilings = []
+
+    def ceiling():
+        c = parallel_ceiling()
+        ceilings.append(c)
+        print(f"  machine now: the compiled loop alone {c['alone_s']:.2f} s, two at once {c['together_s']:.2f} s: "
+              f"2 workers can give at most x{c['ceiling']:.2f}", flush=True)
 
     def timed(label, make, close_after=True, is_dask=False):
         nonlocal serial
@@ -175,14 +219,17 @@ def main(argv=None) -> int:
     order += [dask_pair] if have_dask else []
     for rep in range(-args.warmup, args.repeat):
         print("warm-up (not counted)" if rep < 0 else f"repetition {rep + 1}" if args.repeat > 1 else "", flush=True)
+        ceiling()
         for k in range(len(order)):                          # rotated: no executor always runs first
             order[(k + max(rep, 0)) % len(order)]()
         if rep < 0:
             results.clear()
-    return _verdicts(results, args)
+            ceilings.clear()
+    ceiling()
+    return _verdicts(results, args, ceilings)
 
 
-def _verdicts(results: dict, args) -> int:
+def _verdicts(results: dict, args, ceilings: list) -> int:
     med = {k: statistics.median(v["wall_s"] for v in vs) for k, vs in results.items()}
     if args.repeat > 1:
         print("\nmedian wall per executor:")
@@ -191,8 +238,11 @@ def _verdicts(results: dict, args) -> int:
             print(f"  {k:34s} {w:7.2f} s   ({walls})")
     s2 = med["processes, 1 worker"] / med["processes, 2 workers"]
     print()
-    print(f"{'PASS' if s2 >= 1.8 else 'FAIL'}  2 workers / 1 worker >= 1.8: x{s2:.2f}")
-    verdicts = {"speedup_2_over_1": s2}
+    cap = statistics.median(c["ceiling"] for c in ceilings)
+    print(f"{'PASS' if s2 >= 1.8 else 'FAIL'}  2 workers / 1 worker >= 1.8: x{s2:.2f}  (this machine's ceiling, "
+          f"measured around each repetition: x{cap:.2f}, range {min(c['ceiling'] for c in ceilings):.2f}-"
+          f"{max(c['ceiling'] for c in ceilings):.2f}; the sweep reaches {100 * s2 / cap:.0f} % of it)")
+    verdicts = {"speedup_2_over_1": s2, "parallel_ceiling": cap, "ceilings": ceilings}
     if "Dask LocalCluster(2), running" in med:
         for k in ("with start", "running"):
             o = med[f"Dask LocalCluster(2), {k}"] / med["processes, 2 workers"] - 1
