@@ -41,6 +41,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
+from .errors import ParameterError
 from .metrics import agg_block, drone_accumulator, initial_aggregate
 from .stepping import TABLEAU, Memory, envelope_update, stage_kernels
 
@@ -144,7 +145,8 @@ def chunk_source(formation, dt: float, sample_every: int, method: str, envelope=
     """
     why = unsupported(formation, method)
     if why is not None:
-        raise ValueError(f"native_step: expected a formation this module couples, received one with {why}")
+        raise ParameterError(f"native_step: expected a fault-free formation without cycles and an explicit method, "
+                             f"received one with {why}")
     parts = _Parts(formation, dt, method, envelope)
     cg = ca.CodeGenerator("symform_chunk.c")
     for f in parts.all():
