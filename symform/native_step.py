@@ -85,13 +85,12 @@ class _Parts:
     """The CasADi functions the interval calls, built from the formation's symbolic pieces."""
 
     def __init__(self, formation, dt: float, method: str, envelope):
-        self.stages, self.hoists, self.shared, self.same = [], [], [], []
+        self.stages, self.shared, self.same = [], [], []
         t = ca.SX.sym("t")
         lead = ca.vertcat(*formation.leader.function()(t))
         for i, kern in enumerate(stage_kernels(formation, dt, method)):
             hk, hoist = formation.hoisted(kern)
             self.stages.append(_renamed(hk, f"sf_stage{i}"))
-            self.hoists.append(hoist)
             # the leader and the kernel's hoisted terms of (leader, t), one function: sin(0.5 t) once
             outs = [lead] + ([] if hoist is None else [hoist(lead, t)])
             self.shared.append(ca.Function(f"sf_shared{i}", [t], ca.cse(outs)))
@@ -164,7 +163,7 @@ def _constants(formation, dt: float, method: str, parts: _Parts, mem: Memory) ->
     prm = formation.param_matrix[formation.param_rows]                     # (rows, N), drone order
     lo, hi = formation.bounds()
     ptr, idx, a = _neighbours(formation)
-    hsize = max([1] + [h.nnz_out(0) for h in parts.hoists if h is not None])
+    hsize = max([1] + [f.nnz_out(1) for f in parts.shared if f.n_out() > 1])    # the hoisted terms
     defs = {"SF_N": n, "SF_NB": st.size, "SF_NSB": sblock.size, "SF_NAB": ablock.size, "SF_NP": prm.shape[0],
             "SF_TO": st.slice("theta").start, "SF_NSIG": formation.signal_layout.size, "SF_NH": hsize,
             "SF_NENV": mem.layout.length("env"), "SF_RECEIVE": int(formation.loop_method == "levels"),
@@ -189,7 +188,7 @@ def _stage_calls(parts: _Parts) -> str:
     last = len(parts.stages) - 1
     for s, f in enumerate(parts.stages):
         args = ["in + SF_NB * i", "sto", "sdo", "lead", "SF_NP ? sf_P + SF_NP * i : 0", "&ti"]
-        args += ["hz"] if parts.hoists[s] is not None else []
+        args += ["hz"] if parts.shared[s].n_out() > 1 else []
         args += ["cons + i"] if s == 0 else ["x + SF_NB * i", "kin + SF_NB * i"]
         res = ["out + SF_NB * i", "tx + 3 * i", "0" if s == last else "kout + SF_NB * i"]
         res += ["sig + SF_NSB * i"] if s == 0 else []
@@ -228,7 +227,7 @@ static void sf_sums(const casadi_real* xs, const casadi_real* tx, casadi_int i, 
 }
 
 typedef struct {
-  casadi_real *xs[2], *kk[2], *tx, *sig, *cons, *lead, *hz, *sto, *sdo, *tmp, *env;
+  casadi_real *xs[2], *kk[2], *tx, *cons, *lead, *hz, *sto, *sdo, *tmp, *env;
 } sf_bufs;
 
 /* Stage s of every drone, in level order: in -> out (the stage states), kin -> kout (the RK sums). */
@@ -293,7 +292,7 @@ static int sf_step(const casadi_real* x, casadi_real* xn, casadi_real k, casadi_
 }
 
 static int sf_chunk(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
-  const casadi_real* y = arg[0] ? arg[0] : 0;
+  const casadi_real* y = arg[0];
   casadi_real *xa = w, *xb = w + SF_NX, *own = w + 2 * SF_NX, *agg, *sig0, *sigs;
   casadi_real k;
   const casadi_real* x;

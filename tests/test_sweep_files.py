@@ -113,9 +113,9 @@ values = [1]
     assert "(7 problems)" in msg
 
 
-def test_a_failing_run_is_a_row_with_its_error_and_the_others_go_on(tmp_path):
-    # drone 1 spun up to 1e200 rad/s about every axis: omega x J omega overflows to non-finite values in the first steps
-    text = """
+#: Three runs, the second of which fails: drone 1 spun up to 1e200 rad/s about every axis (omega x J omega
+#: overflows to non-finite values in the first steps).
+FAILING_SWEEP = """
 [sweep]
 protocols = ["SIDO"]
 [set.simulation]
@@ -124,6 +124,11 @@ horizon = 0.02
 field = "initial.omega[1]"
 values = [[0.0, 0.0, 0.0], [1e200, 1e200, 1e200], [0.1, 0.0, 0.0]]
 """
+
+
+def test_a_failing_run_is_a_row_with_its_error_and_the_others_go_on(tmp_path):
+    # drone 1 spun up to 1e200 rad/s about every axis: omega x J omega overflows to non-finite values in the first steps
+    text = FAILING_SWEEP
     table = sweep.run_sweep(sweep.loads_sweep(text), tmp_path)
     status = table.column("status")
     assert status == ["ok", "failed", "ok"]
@@ -264,15 +269,7 @@ def test_an_interrupted_dask_sweep_keeps_what_finished_and_a_rerun_computes_only
 
 def test_a_failing_run_on_dask_is_a_row_with_its_error(tmp_path):
     pytest.importorskip("dask.distributed")
-    text = """
-[sweep]
-protocols = ["SIDO"]
-[set.simulation]
-horizon = 0.02
-[[axis]]
-field = "initial.omega[1]"
-values = [[0.0, 0.0, 0.0], [1e200, 1e200, 1e200], [0.1, 0.0, 0.0]]
-"""
+    text = FAILING_SWEEP
     sw = sweep.loads_sweep(text)
     ex, close = sweep.make_executor(dask_local=2)
     try:
