@@ -226,6 +226,36 @@ def test_a_64_run_sweep_on_a_dask_local_cluster_returns_the_serial_table():
     _dask_equals_serial(64)
 
 
+def test_a_forked_local_cluster_starts_without_info_logging_and_restores_the_level():
+    """Forked workers inherit locks held by the parent's threads: a worker forked while the parent's
+    event loop wrote an INFO line once waited forever on its logging stream (executors' docstring).
+    The cluster is started with the ``distributed`` loggers at WARNING, in the workers too."""
+    import logging
+
+    pytest.importorskip("dask.distributed")
+    from symform.sweep import executors
+
+    if not executors._forks():
+        pytest.skip("process pools do not fork here: the workers are spawned")
+    log = logging.getLogger("distributed")
+    before = log.level
+    log.setLevel(logging.INFO)
+    try:
+        ex, close = sweep.make_executor(dask_local=2)
+        try:
+            assert log.getEffectiveLevel() >= logging.WARNING
+            levels = ex.client.run(lambda: {n: logging.getLogger(n).getEffectiveLevel()
+                                            for n in ("distributed", "distributed.worker", "distributed.nanny")})
+            assert len(levels) == 2
+            for lv in levels.values():
+                assert min(lv.values()) >= logging.WARNING, lv
+        finally:
+            close()
+        assert log.level == logging.INFO, "expected the parent's level restored after the executor shut down"
+    finally:
+        log.setLevel(before)
+
+
 def test_runs_go_to_dask_in_guided_batches_in_order():
     items = list(range(256))
     cut = sweep.batches(items, 2)

@@ -22,9 +22,19 @@ fork too (Linux before Python 3.14): they start with NumPy, CasADi and symform a
 imported (the cluster started in 0.5 s instead of 4.5 s on the loaded machine, and the
 first task of each worker no longer imports symform, ~1 s there), as the process pool's
 workers do. ``start_method="spawn"`` restores Dask's default.
+
+Forking from a process with threads has one hazard: a lock that another thread holds at the
+fork stays held in the child. A Nanny forks its worker from a helper thread while the event
+loop thread logs its ``INFO`` lines ("Start Nanny at ..."); a worker forked in that instant got
+its logging handler's stream held, and its own first ``INFO`` line ("Start worker at ...")
+waited on it forever (seen once in a test run: the cluster never finished starting). So a
+forked cluster is started with the ``distributed`` loggers at ``WARNING``: neither the parent
+nor the children take a handler's lock for those lines. The level is restored when the
+executor shuts down (the workers keep it).
 """
 from __future__ import annotations
 
+import logging
 import math
 import multiprocessing
 import os
@@ -48,10 +58,11 @@ class DaskExecutor(Executor):
 
     batched = True
 
-    def __init__(self, client, cluster=None, *, workers: int | None = None):
+    def __init__(self, client, cluster=None, *, workers: int | None = None, restore=None):
         if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
             raise ParameterError(f"workers: expected a positive integer, received {workers!r}")
         self.client, self.cluster, self._workers = client, cluster, workers
+        self._restore = restore                         # called once the cluster is closed
         self._ex = client.get_executor(pure=False)     # pure=True would hand back cached results, not rerun
 
     @property
@@ -67,6 +78,9 @@ class DaskExecutor(Executor):
         self.client.close()
         if self.cluster is not None:
             self.cluster.close()
+        if self._restore is not None:
+            self._restore()
+            self._restore = None
 
 
 def batches(items: list, workers: int, *, per_worker: int = 4, largest: int = MAX_BATCH) -> list[list]:
@@ -102,17 +116,32 @@ def _dask(dask: str | None, dask_local: int | None, start_method: str | None) ->
     method = start_method or ("fork" if _forks() else "spawn")
     if method not in ("fork", "spawn", "forkserver"):
         raise ParameterError(f"start_method: expected 'fork', 'spawn' or 'forkserver', received {method!r}")
-    # read when the nannies start their workers (fork) and passed to the workers' config
-    with dask_mod.config.set({"distributed.worker.multiprocessing-method": method,
-                              "distributed.worker.profile.enabled": False}):
-        cluster = LocalCluster(n_workers=dask_local, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
-        try:
-            client = Client(cluster)
-        except BaseException:
-            cluster.close()
-            raise
-    return DaskExecutor(client, cluster)
+    restore = _quiet_distributed() if method == "fork" else None      # the fork hazard: module docstring
+    try:
+        # read when the nannies start their workers (fork) and passed to the workers' config
+        with dask_mod.config.set({"distributed.worker.multiprocessing-method": method,
+                                  "distributed.worker.profile.enabled": False}):
+            cluster = LocalCluster(n_workers=dask_local, threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+            try:
+                client = Client(cluster)
+            except BaseException:
+                cluster.close()
+                raise
+    except BaseException:
+        if restore is not None:
+            restore()
+        raise
+    return DaskExecutor(client, cluster, restore=restore)
+
+
+def _quiet_distributed():
+    """Raise the ``distributed`` logger to ``WARNING`` (if it is more verbose); returns what restores it."""
+    log = logging.getLogger("distributed")
+    before = log.level
+    if log.getEffectiveLevel() < logging.WARNING:
+        log.setLevel(logging.WARNING)
+    return lambda: log.setLevel(before)
 
 
 def make_executor(kind: str = "processes", workers: int | None = None, *, dask: str | None = None,
